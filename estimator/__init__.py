@@ -1,0 +1,1 @@
+"""estimator: using a mapped RAM (pose tracking, accuracy checks, robot chain, exports) and the ``ram`` command."""

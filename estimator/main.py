@@ -1,0 +1,59 @@
+"""The ``ram`` command: one dispatcher over every package's subcommands.
+
+It sits in ``estimator`` because the dependencies point one way (ramdesign <- mapper <- estimator): only
+here may all three be imported. Each package registers its own subcommands; registration imports nothing
+heavy, so ``ram --help`` answers at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+COMMAND_MODULES = ("ramdesign.cli", "mapper.cli", "estimator.cli")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Argument errors as one line on stderr (exit 2), pointing at --help instead of repeating the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    import importlib
+
+    parser = OneLineParser(
+        prog="ram", description="RAM toolkit: design, print, map and track a Rhombicuboctahedron ArUco Mapper.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name:
+                continue   # that package has no commands yet
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "run", None):
+        parser.print_help()
+        return 2
+    from ramdesign.errors import UserError
+
+    try:
+        return int(args.run(args) or 0)
+    except UserError as e:
+        print(f"ram {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ram {args.command}: interrupted; no output was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

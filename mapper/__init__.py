@@ -1,0 +1,1 @@
+"""mapper: measuring (camera model, detection, calibration, simulation, bundle adjustment)."""

@@ -1,0 +1,97 @@
+"""Atomic output: files and whole output folders appear complete or not at all.
+
+Every command writes into a temporary sibling (same file system, so ``os.replace`` is atomic) and renames it
+into place only after everything succeeded. An interrupted run (Ctrl-C, exception) leaves the old output, or
+nothing, never half a file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+from .errors import UserError
+
+
+def _check_writable_parent(out: Path, flag: str) -> None:
+    """The nearest existing ancestor of ``out`` must be a folder we can create files in."""
+    probe = Path(os.path.abspath(out)).parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise UserError(f"{flag}{out}: {probe} is a file, not a folder: choose another path")
+    try:
+        fd, name = tempfile.mkstemp(prefix=".ram-probe-", dir=probe)
+    except OSError as e:
+        raise UserError(f"{flag}{out}: cannot write in {probe} ({e.strerror}): choose a writable folder") from None
+    os.close(fd)
+    os.unlink(name)
+
+
+def check_output_dir(out: Path, *, force: bool, flag: str = "--out ") -> None:
+    """Refuse an existing non-empty folder without ``force``, a file in the way, or an unwritable parent."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{flag}{out} exists and is not a folder: choose another path")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise UserError(f"{flag}{out} exists and is not empty: pass --force to replace it, or choose another folder")
+    _check_writable_parent(out, flag)
+
+
+def check_output_file(out: Path, *, force: bool, flag: str = "--out ") -> None:
+    """Refuse an existing file without ``force``, a folder in the way, or an unwritable folder."""
+    out = Path(out)
+    if out.is_dir():
+        raise UserError(f"{flag}{out} is a folder: give a file name")
+    if out.exists() and not force:
+        raise UserError(f"{flag}{out} exists: pass --force to overwrite it, or choose another name")
+    _check_writable_parent(out, flag)
+
+
+@contextlib.contextmanager
+def staged_dir(out: Path) -> Iterator[Path]:
+    """Yield a temporary folder beside ``out``; on success it replaces ``out`` (old content removed).
+
+    On any exception, KeyboardInterrupt included, the temporary folder is deleted and ``out`` is untouched.
+    """
+    out = Path(out).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def staged_file(out: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``out``; on success it is renamed onto ``out``."""
+    out = Path(out).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.parent, suffix=out.suffix)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, out)
+
+
+def write_text(out: Path, text: str) -> None:
+    """Write ``text`` to ``out`` atomically."""
+    with staged_file(out) as tmp:
+        tmp.write_text(text)

@@ -1,0 +1,142 @@
+"""The marker map: ids and 3D corners of every marker, and its ArUco MarkerMap YAML file.
+
+File format (what the ArUco library and MarkerMapper write, and ``cv2.FileStorage`` reads)::
+
+    %YAML:1.0
+    ---
+    aruco_bc_dict: ARUCO_MIP_36h12
+    aruco_bc_nmarkers: 13
+    aruco_bc_mInfoType: 1
+    aruco_bc_markers:
+       - { id: 0, corners: [ [ x, y, z ], [ x, y, z ], [ x, y, z ], [ x, y, z ] ] }
+
+Corners in meters (``aruco_bc_mInfoType: 1``), in ArUco's order TL, TR, BR, BL (see docs/conventions.md).
+PyYAML cannot parse this flavour (``%YAML:1.0``), so reading goes through OpenCV's FileStorage.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_text
+from .errors import UserError
+
+INFO_TYPE_METERS = 1
+
+
+def check_corners(corners, *, what: str = "corners") -> np.ndarray:
+    """Return ``corners`` as a (4,3) float64 array or raise ValueError naming the shape received."""
+    a = np.asarray(corners, dtype=float)
+    if a.shape != (4, 3):
+        raise ValueError(f"{what}: expected 4 corners of 3 coordinates, shape (4, 3); got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what}: corners must be finite numbers")
+    return a
+
+
+@dataclass(frozen=True)
+class MarkerMap:
+    """Markers of a rigid target: ``corners_m[id]`` is (4,3) float in meters, order TL, TR, BR, BL.
+
+    dictionary: the name written as ``aruco_bc_dict`` (resolve with ``ramdesign.dictionaries``).
+    """
+
+    dictionary: str
+    corners_m: dict[int, np.ndarray] = field(repr=False)
+
+    def __post_init__(self):
+        for mid, c in self.corners_m.items():
+            check_corners(c, what=f"marker {mid}")
+
+    @property
+    def ids(self) -> list[int]:
+        return sorted(self.corners_m)
+
+    def marker_side_m(self, marker_id: int) -> float:
+        """Mean edge length of one marker."""
+        c = self.corners_m[marker_id]
+        return float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+
+    def all_corners_m(self) -> np.ndarray:
+        """(4n,3) corners of all markers in id order."""
+        return np.vstack([self.corners_m[i] for i in self.ids])
+
+    # --- files -------------------------------------------------------------------------------------
+    def to_yaml(self) -> str:
+        lines = ["%YAML:1.0", "---", f"aruco_bc_dict: {self.dictionary}",
+                 f"aruco_bc_nmarkers: {len(self.corners_m)}", f"aruco_bc_mInfoType: {INFO_TYPE_METERS}",
+                 "aruco_bc_markers:"]
+        for mid in self.ids:
+            pts = ", ".join("[ " + ", ".join(f"{v:.9g}" for v in p) + " ]" for p in self.corners_m[mid])
+            lines.append(f"   - {{ id: {mid}, corners: [ {pts} ] }}")
+        return "\n".join(lines) + "\n"
+
+    def save(self, path: Path) -> None:
+        """Write the ArUco MarkerMap YAML atomically."""
+        write_text(Path(path), self.to_yaml())
+
+    @classmethod
+    def load(cls, path: Path) -> "MarkerMap":
+        """Read an ArUco MarkerMap YAML (ours, ArUco's or MarkerMapper's); raise UserError on bad content."""
+        path = Path(path)
+        if not path.is_file():
+            raise UserError(f"map file {path} not found: give the path of a marker map .yml")
+        return cls.from_yaml(path.read_text(errors="replace"), source=str(path))
+
+    @classmethod
+    def from_yaml(cls, text: str, *, source: str = "<map>") -> "MarkerMap":
+        import cv2
+
+        fs = _open_filestorage(text, source)
+        try:
+            dict_node = fs.getNode("aruco_bc_dict")
+            dictionary = dict_node.string() if not dict_node.empty() else ""
+            info = fs.getNode("aruco_bc_mInfoType")
+            if info.empty():
+                raise UserError(f"{source}: no aruco_bc_mInfoType: not an ArUco marker map")
+            if int(info.real()) != INFO_TYPE_METERS:
+                raise UserError(f"{source}: aruco_bc_mInfoType is {int(info.real())}, not 1 (meters): "
+                                "map the target again with 3D (meter) units")
+            node = fs.getNode("aruco_bc_markers")
+            if node.empty() or not node.isSeq() or node.size() == 0:
+                raise UserError(f"{source}: aruco_bc_markers is missing or empty: the map has no markers")
+            corners: dict[int, np.ndarray] = {}
+            for i in range(node.size()):
+                m = node.at(i)
+                idn, cn = m.getNode("id"), m.getNode("corners")
+                if idn.empty() or cn.empty():
+                    raise UserError(f"{source}: marker entry {i} lacks id or corners")
+                mid = int(idn.real())
+                pts = []
+                for k in range(cn.size()):
+                    p = cn.at(k)
+                    pts.append([p.at(j).real() for j in range(p.size())])
+                try:
+                    corners[mid] = check_corners(pts, what=f"{source}: marker {mid}")
+                except ValueError as e:
+                    raise UserError(str(e)) from None
+            return cls(dictionary=dictionary, corners_m=corners)
+        except cv2.error as e:
+            raise UserError(f"{source}: unreadable marker map ({str(e).strip().splitlines()[-1]})") from None
+        finally:
+            fs.release()
+
+
+def _open_filestorage(text: str, source: str):
+    """Open YAML text with cv2.FileStorage, normalising the ``%YAML 1.x`` header variants it rejects."""
+    import cv2
+
+    body = re.sub(r"^\s*%YAML[: ]\s*1\.\d+\s*\n", "", text, count=1)
+    body = "%YAML:1.0\n" + (body if body.lstrip().startswith("---") else "---\n" + body)
+    try:
+        fs = cv2.FileStorage(body, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    except (cv2.error, SystemError) as e:   # OpenCV's parser raises SystemError on some garbage
+        detail = (str(e).strip().splitlines() or ["parse error"])[-1]
+        raise UserError(f"{source}: not a readable OpenCV YAML file ({detail})") from None
+    if not fs.isOpened():
+        raise UserError(f"{source}: not a readable OpenCV YAML file")
+    return fs
