@@ -33,6 +33,8 @@ def register(sub) -> None:
     p.add_argument("--paper", default="A4", type=str.upper, choices=["A4", "LETTER"], help="sheet size (default A4)")
     p.add_argument("--wall-mm", type=float, default=4.0, help="shell wall thickness (default 4)")
     p.add_argument("--base-mm", type=float, default=8.0, help="base plate thickness, flange side (default 8)")
+    p.add_argument("--sticker-mm", type=float, default=0.1,
+                   help="printed tile thickness; the map puts markers on the tile surface in the 0.5 mm pocket (default 0.1)")
     p.add_argument("--bed-mm", type=_bed, default=(250.0, 210.0, 210.0),
                    help="printer build volume WxDxH (default 250x210x210)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -47,6 +49,6 @@ def run(args) -> int:
 
     cfg = DesignConfig(edge_mm=args.edge_mm, marker_mm=args.marker_mm, dictionary=args.dictionary,
                        first_id=args.first_id, paper=args.paper, wall_mm=args.wall_mm, base_mm=args.base_mm,
-                       bed_mm=tuple(args.bed_mm))
+                       sticker_mm=args.sticker_mm, bed_mm=tuple(args.bed_mm))
     run_design(cfg, args.out, force=args.force, quiet=args.quiet)
     return 0

@@ -15,7 +15,8 @@ import numpy as np
 from .dictionaries import MarkerDictionary, resolve_dictionary
 from .errors import UserError
 from .geometry import (MARKER_FACES, RamGeometry, T_ram_face, inset_polyhedron, marker_corners_local,
-                       transform_points, truncated_rhombicuboctahedron)
+                       truncated_rhombicuboctahedron)
+from .transforms import transform_points
 from .markermap import MarkerMap
 
 PAPER_MM = {"A4": (210.0, 297.0), "LETTER": (215.9, 279.4)}
@@ -45,6 +46,8 @@ class DesignConfig:
     base_mm: float = 8.0            # base plate with the flange interface and the seam pins
     pocket_depth_mm: float = 0.5    # sticker pocket on each square face
     pocket_rim_mm: float = 1.5      # material left between a pocket and the face edges
+    sticker_mm: float = 0.1         # printed tile thickness (paper + adhesive): the marker plane sits
+                                    # pocket_depth_mm - sticker_mm below the face
     bed_mm: tuple[float, float, float] = (250.0, 210.0, 210.0)
     pin_mm: float = 3.0             # alignment dowel pins across seams (3 mm steel dowel or filament)
 
@@ -75,6 +78,8 @@ class DesignConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UserError(f"--{name.replace('_', '-')} must be a positive number of millimetres, got {v}")
+        if not (math.isfinite(self.sticker_mm) and 0 <= self.sticker_mm <= 3.0):
+            raise UserError(f"--sticker-mm must be between 0 and 3 mm, got {self.sticker_mm}")
         if len(self.bed_mm) != 3 or not all(math.isfinite(v) and v > 0 for v in self.bed_mm):
             raise UserError(f"--bed-mm must be three positive sizes WxDxH in mm, got {self.bed_mm}")
         if self.paper.upper() not in PAPER_MM:
@@ -121,13 +126,23 @@ class DesignConfig:
         """Face name -> marker id."""
         return {face: self.first_id + i for i, face in enumerate(MARKER_FACES)}
 
+    @property
+    def marker_offset_mm(self) -> float:
+        """Height of the printed marker's surface above its face plane (negative: inside the pocket)."""
+        return self.sticker_mm - self.pocket_depth_mm
+
+    def T_ram_marker(self, face_name: str) -> np.ndarray:
+        """(4,4) pose of a marker's frame in the RAM frame, millimetres: its face frame, moved to the sticker."""
+        T = T_ram_face(self.geometry.by_name[face_name]).copy()
+        T[:3, 3] += T[:3, 2] * self.marker_offset_mm
+        return T
+
     def design_map(self) -> MarkerMap:
         """The as-designed marker map, meters, RAM frame."""
         corners = {}
         local = marker_corners_local(self.marker_mm)
         for face_name, mid in self.marker_ids().items():
-            T = T_ram_face(self.geometry.by_name[face_name])
-            corners[mid] = transform_points(T, local) / 1000.0
+            corners[mid] = transform_points(self.T_ram_marker(face_name), local) / 1000.0
         return MarkerMap(dictionary=self.dict_info.file_name, corners_m=corners)
 
     def to_dict(self) -> dict:

@@ -17,6 +17,8 @@ from functools import cached_property
 
 import numpy as np
 
+from .transforms import transform_points  # noqa: F401  (re-exported: used with marker frames)
+
 SQRT2 = math.sqrt(2.0)
 
 # Marker order on the faces; marker id = first_id + index in this tuple.
@@ -181,11 +183,6 @@ def marker_corners_local(side: float) -> np.ndarray:
     """(4,3) corners of a square of side ``side`` in its own frame, ArUco order TL, TR, BR, BL."""
     h = side / 2.0
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-
-
-def transform_points(T_a_b: np.ndarray, p_b: np.ndarray) -> np.ndarray:
-    """Map (n,3) points from frame b into frame a with the (4,4) ``T_a_b``."""
-    return p_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
 
 
 def dihedral_angles_deg(geom: RamGeometry) -> list[tuple[str, str, float]]:

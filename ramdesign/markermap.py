@@ -16,7 +16,6 @@ PyYAML cannot parse this flavour (``%YAML:1.0``), so reading goes through OpenCV
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from .atomic import write_text
 from .errors import UserError
+from .filestorage import open_filestorage
 
 INFO_TYPE_METERS = 1
 
@@ -91,7 +91,7 @@ class MarkerMap:
     def from_yaml(cls, text: str, *, source: str = "<map>") -> "MarkerMap":
         import cv2
 
-        fs = _open_filestorage(text, source)
+        fs = open_filestorage(text, source)
         try:
             dict_node = fs.getNode("aruco_bc_dict")
             dictionary = dict_node.string() if not dict_node.empty() else ""
@@ -124,19 +124,3 @@ class MarkerMap:
             raise UserError(f"{source}: unreadable marker map ({str(e).strip().splitlines()[-1]})") from None
         finally:
             fs.release()
-
-
-def _open_filestorage(text: str, source: str):
-    """Open YAML text with cv2.FileStorage, normalising the ``%YAML 1.x`` header variants it rejects."""
-    import cv2
-
-    body = re.sub(r"^\s*%YAML[: ]\s*1\.\d+\s*\n", "", text, count=1)
-    body = "%YAML:1.0\n" + (body if body.lstrip().startswith("---") else "---\n" + body)
-    try:
-        fs = cv2.FileStorage(body, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except (cv2.error, SystemError) as e:   # OpenCV's parser raises SystemError on some garbage
-        detail = (str(e).strip().splitlines() or ["parse error"])[-1]
-        raise UserError(f"{source}: not a readable OpenCV YAML file ({detail})") from None
-    if not fs.isOpened():
-        raise UserError(f"{source}: not a readable OpenCV YAML file")
-    return fs

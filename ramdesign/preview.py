@@ -11,22 +11,9 @@ import math
 import numpy as np
 
 from .config import DesignConfig
-from .geometry import T_ram_face, marker_corners_local, transform_points
+from .geometry import T_ram_face, marker_corners_local
 from .marker_image import marker_tile_image
-
-
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(4,4) T_cam_world for a camera at ``eye`` looking at ``target`` (OpenCV axes, world +z is up)."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.vstack([x, y, z])
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T
+from .transforms import look_at, transform_points
 
 
 def render_preview(cfg: DesignConfig, *, size_px: int = 900, azimuth_deg: float = -30.0,

@@ -67,11 +67,12 @@ def test_design_map_markers_sit_centred_on_their_faces(any_config):
     for face_name in MARKER_FACES:
         face = cfg.geometry.by_name[face_name]
         c = m.corners_m[ids[face_name]] * 1000.0
-        np.testing.assert_allclose(c.mean(axis=0), face.centre_mm, atol=1e-6)
+        offset = cfg.sticker_mm - cfg.pocket_depth_mm      # the sticker's surface, down in its pocket
+        np.testing.assert_allclose(c.mean(axis=0), face.centre_mm + offset * face.normal, atol=1e-6)
         # normal from the corners (TL, TR, BR, BL clockwise from the front) is the outward face normal
         n = np.cross(c[1] - c[0], c[0] - c[3])
         np.testing.assert_allclose(n / np.linalg.norm(n), face.normal, atol=1e-9)
         sides = np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)
         np.testing.assert_allclose(sides, cfg.marker_mm, rtol=1e-9)
-        # every corner lies in the face plane
-        np.testing.assert_allclose((c - face.centre_mm) @ face.normal, 0.0, atol=1e-9)
+        # every corner lies in the plane of the sticker surface, parallel to the face
+        np.testing.assert_allclose((c - face.centre_mm) @ face.normal, offset, atol=1e-9)

@@ -1,0 +1,62 @@
+"""``ram simulate`` arguments (parsing imports nothing heavy)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = """Render a synthetic video of the target with exact ground truth.
+
+Writes into --out: video.avi (MJPG), camera.yml, truth.json (the as-built marker corners in the RAM frame,
+meters, and per frame T_cam_ram and the exact corners of every fully visible marker), truth_map.yml (the
+as-built map in ArUco format) and preview.png.
+
+Trajectories: orbit (a loop round the static target at 0.45-0.9 m, elevations 10-75 degrees, as a mapping
+video), stations (the target static at --stations poses 1.15-1.91 m away, frames split evenly), handheld
+(a shakier, blurrier orbit). Without --camera, the thesis's 1280x720 webcam."""
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX, got {text!r}") from None
+    return a, b
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="render a synthetic video with exact ground truth", description=HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--design", type=Path, required=True, help="design.yml written by ram design (design.json beside it)")
+    p.add_argument("--camera", type=Path, help="OpenCV camera file (default: the thesis's webcam)")
+    p.add_argument("--trajectory", default="orbit", choices=["orbit", "stations", "handheld"])
+    p.add_argument("--frames", type=int, default=None, help="frames in all (default: orbit/handheld 450, stations 30 each)")
+    p.add_argument("--stations", type=int, default=5, help="number of stations (default 5)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--as-built-mm", type=float, default=0.8, help="RMS sticker offset, mm (default 0.8)")
+    p.add_argument("--as-built-deg", type=float, default=0.8,
+                   help="RMS sticker turn, degrees; pocket tilt is half of it (default 0.8)")
+    p.add_argument("--print-scale", type=float, default=1.0, help="scale of the printed body (default 1)")
+    p.add_argument("--distance-m", type=_pair, help="camera distance range MIN,MAX in meters")
+    p.add_argument("--noise", type=float, default=2.0, help="read noise sigma, grey levels (default 2)")
+    p.add_argument("--blur-px", type=_pair, default=(0.4, 1.0), help="optical blur sigma range MIN,MAX (default 0.4,1.0)")
+    p.add_argument("--motion-blur", type=float, default=0.0,
+                   help="shutter-open share of the frame interval for motion blur (default 0; handheld 0.15)")
+    p.add_argument("--occluders", type=float, default=0.0, help="probability of an occluder per frame (default 0)")
+    p.add_argument("--jpeg-quality", type=int, default=92, help="MJPEG quality (default 92)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from .simulate import SimConfig
+    from .simulate_cmd import run_simulate
+
+    cfg = SimConfig(trajectory=args.trajectory, frames=args.frames, seed=args.seed, as_built_mm=args.as_built_mm,
+                    as_built_deg=args.as_built_deg, print_scale=args.print_scale, distance_m=args.distance_m,
+                    n_stations=args.stations, noise_sigma_dn=args.noise, blur_px=tuple(args.blur_px),
+                    exposure_fraction=args.motion_blur, occluder_prob=args.occluders, jpeg_quality=args.jpeg_quality)
+    run_simulate(args.design, args.camera, cfg, args.out, force=args.force, quiet=args.quiet)
+    return 0

@@ -1,0 +1,190 @@
+"""Synthetic frames with exact truth: the target model rendered along a trajectory, through the sensor effects.
+
+``SimConfig`` holds every knob (frozen); ``Simulator`` renders frame k deterministically from the config's
+seed, so the same config gives the same frames and truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from ramdesign.errors import UserError
+from ramdesign.transforms import invert_T, transform_points
+
+from . import effects
+from .background import background_image, environment_texture
+from .camera import Camera
+from .render import RayMap, render_layers
+from .target import TargetModel
+from .trajectory import Trajectory, orbit, stations
+
+TRAJECTORIES = ("orbit", "stations", "handheld")
+LIGHT_CAM = np.array([-0.3, -0.5, -1.0]) / np.linalg.norm([-0.3, -0.5, -1.0])   # towards the lamp, camera frame
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that decides a simulated video. Distances in meters, angles in degrees."""
+
+    trajectory: str = "orbit"
+    frames: int | None = None         # None: the trajectory's default (orbit/handheld 450, stations 30 each)
+    seed: int = 0
+    as_built_mm: float = 0.8          # RMS sticker offset
+    as_built_deg: float = 0.8         # RMS sticker turn; pocket tilt RMS is half of it
+    print_scale: float = 1.0
+    distance_m: tuple[float, float] | None = None
+    n_stations: int = 5
+    noise_sigma_dn: float = 2.0
+    shot_noise_dn: float = 0.01       # shot-noise variance per DN of signal
+    blur_px: tuple[float, float] = (0.4, 1.0)
+    exposure_fraction: float = 0.0    # motion blur: share of the frame interval the shutter is open
+    vignetting: float = 0.15
+    exposure_jitter: float = 0.05
+    occluder_prob: float = 0.0
+    jpeg_quality: int = 92
+    fps: float = 30.0
+
+    def n_frames(self) -> int:
+        if self.frames is not None:
+            return self.frames
+        return 30 * self.n_stations if self.trajectory == "stations" else 450
+
+    def validate(self) -> "SimConfig":
+        if self.trajectory not in TRAJECTORIES:
+            raise UserError(f"--trajectory must be one of {', '.join(TRAJECTORIES)}, got {self.trajectory!r}")
+        if self.frames is not None and self.frames <= 0:
+            raise UserError(f"--frames must be a positive number of frames, got {self.frames}")
+        if self.trajectory == "stations" and self.n_frames() < self.n_stations:
+            raise UserError(f"--frames {self.n_frames()} is fewer than the {self.n_stations} stations: "
+                            "give at least one frame per station")
+        if not (0 < self.jpeg_quality <= 100):
+            raise UserError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
+        if self.as_built_mm < 0 or self.as_built_deg < 0:
+            raise UserError("--as-built-mm and --as-built-deg must not be negative")
+        if self.distance_m is not None and not (0 < self.distance_m[0] <= self.distance_m[1]):
+            raise UserError(f"--distance-m must be MIN,MAX with 0 < MIN <= MAX, got {self.distance_m}")
+        if self.n_stations < 1:
+            raise UserError("--stations must be at least 1")
+        return self
+
+
+def make_trajectory(cfg: SimConfig, model: TargetModel, rng: np.random.Generator) -> Trajectory:
+    centre = np.array([0.0, 0.0, 0.5 * model.config.geometry.height_mm / 1000.0 * model.scale])
+    n = cfg.n_frames()
+    if cfg.trajectory == "stations":
+        per = max(1, n // cfg.n_stations)
+        return stations(per, rng, centre_m=centre, n_stations=cfg.n_stations,
+                        distance_m=cfg.distance_m or (1.15, 1.91))
+    if cfg.trajectory == "handheld":
+        return orbit(n, rng, centre_m=centre, distance_m=cfg.distance_m or (0.45, 0.9), shake_deg=1.2,
+                     shake_m=0.004)
+    return orbit(n, rng, centre_m=centre, distance_m=cfg.distance_m or (0.45, 0.9))
+
+
+def check_trajectory(traj: Trajectory, model: TargetModel) -> None:
+    """Every camera must sit outside the body, with 2 cm to spare."""
+    for k, T in enumerate(traj.T_cam_ram):
+        eye = invert_T(T)[:3, 3]
+        if model.contains(eye, margin_m=0.02):
+            raise UserError(f"frame {k}: the camera would sit inside (or within 2 cm of) the target: "
+                            "use a larger --distance-m")
+
+
+class Simulator:
+    """Renders frame k of a configured scene; holds the per-camera ray map and the background texture."""
+
+    def __init__(self, model: TargetModel, camera: Camera, cfg: SimConfig, *, point_samples: int | None = None):
+        """point_samples: None renders in closed form; N uses N x N point samples (benchmark baseline)."""
+        self.model, self.camera, self.cfg = model, camera, cfg.validate()
+        self.point_samples = point_samples
+        seeds = np.random.SeedSequence(cfg.seed).spawn(3)
+        self._frame_seed = seeds[2]
+        self.trajectory = make_trajectory(cfg, model, np.random.default_rng(seeds[0]))
+        check_trajectory(self.trajectory, model)
+        self.rays = RayMap.of(camera)
+        self.texture = environment_texture(np.random.default_rng(seeds[1]))
+        self.layers = model.layers()
+        self.stickers = {f"marker{s.marker_id}": s for s in model.stickers}
+        n = len(self.trajectory.T_cam_ram)
+        self._gain = 1.0 + cfg.exposure_jitter * np.clip(
+            np.cumsum(np.random.default_rng(seeds[1]).normal(0, 0.2, n)) / math.sqrt(n) * 3, -2, 2)
+
+    def __len__(self) -> int:
+        return len(self.trajectory.T_cam_ram)
+
+    def shade(self, T_cam_ram: np.ndarray) -> dict[str, float]:
+        out = {}
+        for layer in self.layers:
+            n_cam = T_cam_ram[:3, :3] @ layer.T_ram_layer[:3, 2]
+            out[layer.name] = 0.35 + 0.65 * max(0.0, float(-n_cam @ -LIGHT_CAM))
+        return out
+
+    def frame(self, k: int) -> tuple[np.ndarray, dict]:
+        """(image (H,W) uint8, truth {frame, T_cam_ram, corners_px}) of frame k."""
+        cfg, cam = self.cfg, self.camera
+        rng = np.random.default_rng([self._frame_seed.entropy, k])
+        T = self.trajectory.T_cam_ram[k]
+        value, cover = render_layers(self.rays, self.layers, T, self.shade(T), point_samples=self.point_samples)
+        R_world_cam = invert_T(self.trajectory.T_cam_world[k])[:3, :3]
+        bg = background_image(self.rays, self.texture, R_world_cam)
+        img = (value + (1.0 - cover) * bg).astype(np.float32)
+        corners = self._visible_corners(T)
+        if cfg.occluder_prob > 0 and rng.uniform() < cfg.occluder_prob and corners:
+            allc = np.vstack(list(corners.values()))
+            occ = effects.occluder_mask(img.shape, rng, np.r_[allc.min(axis=0), allc.max(axis=0)])
+            img = img * (1 - occ) + occ * float(rng.uniform(0.15, 0.5))
+            corners = {mid: c for mid, c in corners.items() if not _quad_touches(occ, c)}
+        img = effects.vignetting(img, cfg.vignetting) * np.float32(235.0 * self._gain[k])
+        img = effects.optical_blur(img, float(rng.uniform(*cfg.blur_px)))
+        if cfg.exposure_fraction > 0 or cfg.trajectory == "handheld":
+            frac = cfg.exposure_fraction or 0.15
+            dx, dy = self._image_motion(k) * frac
+            img = effects.motion_blur(img, dx, dy)
+        img = effects.sensor_noise(img, rng, sigma_dn=cfg.noise_sigma_dn, shot_dn=cfg.shot_noise_dn)
+        truth = {"frame": k, "T_cam_ram": T.tolist(),
+                 "corners_px": {str(mid): c.tolist() for mid, c in sorted(corners.items())}}
+        if self.trajectory.station[k] >= 0:
+            truth["station"] = int(self.trajectory.station[k])
+        return effects.quantize(img), truth
+
+    def frames(self) -> Iterator[tuple[np.ndarray, dict]]:
+        for k in range(len(self)):
+            yield self.frame(k)
+
+    def _visible_corners(self, T_cam_ram: np.ndarray) -> dict[int, np.ndarray]:
+        """Exact projected corners of every marker facing the camera and wholly inside the image."""
+        out = {}
+        for s in self.model.stickers:
+            Tm = T_cam_ram @ s.T_ram_marker
+            if Tm[:3, 2] @ Tm[:3, 3] >= 0:
+                continue
+            p = transform_points(T_cam_ram, s.corners_m())
+            if np.any(p[:, 2] <= 0):
+                continue
+            uv = self.camera.project(p)
+            if np.all((uv >= 1.0) & (uv <= [self.camera.width - 2.0, self.camera.height - 2.0])):
+                out[s.marker_id] = uv
+        return out
+
+    def _image_motion(self, k: int) -> np.ndarray:
+        """Image velocity of the target centre, pixels per frame (central difference)."""
+        T = self.trajectory.T_cam_ram
+        a, b = T[max(k - 1, 0)], T[min(k + 1, len(T) - 1)]
+        c = np.array([0.0, 0.0, 0.09])
+        ua = self.camera.project(transform_points(a, c[None]))[0]
+        ub = self.camera.project(transform_points(b, c[None]))[0]
+        steps = max(min(k + 1, len(T) - 1) - max(k - 1, 0), 1)
+        return (ub - ua) / steps
+
+
+def _quad_touches(mask: np.ndarray, quad: np.ndarray) -> bool:
+    import cv2
+
+    m = np.zeros(mask.shape, np.uint8)
+    cv2.fillConvexPoly(m, np.round(quad).astype(np.int32), 1)
+    m = cv2.dilate(m, np.ones((5, 5), np.uint8))
+    return bool(np.any(mask[m > 0] > 0.01))

@@ -1,0 +1,89 @@
+"""``ram simulate``: write an MJPG video of the (as-built) target, its camera file and the exact truth."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ramdesign.atomic import check_output_dir, staged_dir
+from ramdesign.errors import UserError
+
+from .camera import Camera, thesis_webcam
+from .simulate import SimConfig, Simulator
+from .target import TargetModel
+
+
+def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict]:
+    """Render every frame into an MJPG AVI at ``path``; return the per-frame truth."""
+    import cv2
+    from tqdm import tqdm
+
+    cam = sim.camera
+    writer = cv2.VideoWriter(str(path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"), sim.cfg.fps,
+                             (cam.width, cam.height), isColor=True)
+    if not writer.isOpened():
+        raise UserError(f"cannot open a video writer for {path}")
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, float(sim.cfg.jpeg_quality))
+    frames = []
+    try:
+        for k in tqdm(range(len(sim)), desc="rendering", unit="frame", disable=quiet, file=sys.stderr):
+            img, truth = sim.frame(k)
+            writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))   # the MJPEG encoder wants 3 channels
+            frames.append(truth)
+    finally:
+        writer.release()
+    return frames
+
+
+def contact_sheet(video: Path, n: int = 6, width_px: int = 1280) -> np.ndarray:
+    """A grid of n frames spread over the video (what the user would look at first)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(video))
+    total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    picks = np.linspace(0, max(total - 1, 0), n).astype(int)
+    tiles = []
+    for k in picks:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, int(k))
+        ok, fr = cap.read()
+        if ok:
+            fr = cv2.resize(fr, (width_px // 3, int(fr.shape[0] * (width_px // 3) / fr.shape[1])),
+                            interpolation=cv2.INTER_AREA)
+            cv2.putText(fr, f"frame {k}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 255, 255), 1, cv2.LINE_AA)
+            tiles.append(fr)
+    cap.release()
+    while len(tiles) % 3:
+        tiles.append(np.zeros_like(tiles[0]))
+    return np.vstack([np.hstack(tiles[i:i + 3]) for i in range(0, len(tiles), 3)])
+
+
+def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Path, *, force: bool = False,
+                 quiet: bool = False) -> dict:
+    """Validate everything, then render into a staging folder that replaces ``out`` when complete."""
+    import cv2
+
+    cfg.validate()
+    model = TargetModel.from_design(Path(design))
+    camera = Camera.load(camera_path) if camera_path is not None else thesis_webcam()
+    check_output_dir(Path(out), force=force)
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(4)[3])
+    built = model.as_built(rng, sticker_mm=cfg.as_built_mm, sticker_deg=cfg.as_built_deg, scale=cfg.print_scale)
+    sim = Simulator(built, camera, cfg)       # raises UserError for a camera inside the body
+    with staged_dir(Path(out)) as tmp:
+        frames = write_video(tmp / "video.avi", sim, quiet=quiet)
+        camera.save(tmp / "camera.yml")
+        built.true_map().save(tmp / "truth_map.yml")
+        truth = {"units": "m",
+                 "markers": {str(s.marker_id): s.corners_m().tolist() for s in built.stickers},
+                 "simulation": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+                 "frames": frames}
+        (tmp / "truth.json").write_text(json.dumps(truth) + "\n")
+        cv2.imwrite(str(tmp / "preview.png"), contact_sheet(tmp / "video.avi"))
+    if not quiet:
+        seen = np.mean([len(f["corners_px"]) for f in frames])
+        print(f"wrote {out}/: video.avi ({len(frames)} frames, {seen:.1f} markers visible per frame), camera.yml, "
+              "truth.json, truth_map.yml, preview.png", file=sys.stderr)
+    return truth

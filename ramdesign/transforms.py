@@ -1,0 +1,95 @@
+"""Pure pose helpers shared by every package: points, (4,4) transforms, rotation vectors, quaternions.
+
+Names follow docs/conventions.md: ``T_a_b`` maps b-coordinates into frame a; ``rt`` is (rvec, tvec) (6,).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def transform_points(T_a_b: np.ndarray, p_b: np.ndarray) -> np.ndarray:
+    """Map (...,3) points from frame b into frame a with the (4,4) ``T_a_b``."""
+    return p_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
+
+
+def invert_T(T_a_b: np.ndarray) -> np.ndarray:
+    """(4,4) T_b_a."""
+    R, t = T_a_b[:3, :3], T_a_b[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ t
+    return out
+
+
+def R_from_r(r: np.ndarray) -> np.ndarray:
+    """(3,3) rotation from a (3,) Rodrigues vector (angle = norm, radians)."""
+    r = np.asarray(r, float)
+    th = np.linalg.norm(r)
+    if th < 1e-12:
+        K = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+        return np.eye(3) + K
+    k = r / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def r_from_R(R: np.ndarray) -> np.ndarray:
+    """(3,) Rodrigues vector of a rotation matrix (assumed orthonormal, not checked)."""
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(R, float))[0].ravel()
+
+
+def T_from_rt(rt: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R_from_r(rt[:3])
+    T[:3, 3] = rt[3:]
+    return T
+
+
+def rt_from_T(T: np.ndarray) -> np.ndarray:
+    return np.r_[r_from_R(T[:3, :3]), T[:3, 3]]
+
+
+def quat_from_R(R: np.ndarray) -> np.ndarray:
+    """(qw, qx, qy, qz), qw >= 0."""
+    m = np.asarray(R, float)
+    w = np.sqrt(max(0.0, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2.0
+    x = np.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2.0
+    y = np.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2.0
+    z = np.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2.0
+    x = np.copysign(x, m[2, 1] - m[1, 2])
+    y = np.copysign(y, m[0, 2] - m[2, 0])
+    z = np.copysign(z, m[1, 0] - m[0, 1])
+    q = np.array([w, x, y, z])
+    return q / np.linalg.norm(q)
+
+
+def R_from_quat(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, *, roll_rad: float = 0.0) -> np.ndarray:
+    """(4,4) T_cam_world for a camera at ``eye`` looking at ``target`` (OpenCV axes, world +z up).
+
+    Image "up" is world +z as far as possible; ``roll_rad`` turns the camera about its optical axis.
+    """
+    eye = np.asarray(eye, float)
+    z = np.asarray(target, float) - eye
+    z = z / np.linalg.norm(z)
+    up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    if roll_rad:
+        c, s = np.cos(roll_rad), np.sin(roll_rad)
+        x, y = c * x + s * y, -s * x + c * y
+    R = np.vstack([x, y, z])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = -R @ eye
+    return T
