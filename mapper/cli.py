@@ -24,7 +24,31 @@ def _pair(text: str) -> tuple[float, float]:
     return a, b
 
 
+MAP_HELP = """Measure the fabricated target from a video (or images) of it: ArUco MarkerMap YAML (meters).
+
+Detects the markers in every frame, refines each marker's corners by fitting its four border edges,
+builds the initial map from the pose quiver (IPPE, spanning tree, rotation and translation averaging) and
+refines markers and frames (and, with --refine-intrinsics, the camera) by sparse bundle adjustment.
+Writes OUT (the map), OUT.json (frames used, per-marker residuals, observation counts, 1-sigma corner
+uncertainty, as-built deviations with --design) and with --report a folder of pictures and report.pdf."""
+
+
 def register(sub) -> None:
+    p = sub.add_parser("map", help="measure the target's marker map from a video", description=MAP_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("input", help="video file, folder of images (natural order) or glob")
+    p.add_argument("--camera", type=Path, required=True, help="OpenCV camera file of the camera that filmed it")
+    p.add_argument("--marker-mm", type=float, help="printed marker side in mm, border included (default: from --design)")
+    p.add_argument("--dictionary", default="ARUCO_MIP_36h12")
+    p.add_argument("--design", type=Path, help="design.yml: express the map in the RAM frame, report deviations")
+    p.add_argument("--refine-intrinsics", action="store_true", help="also refine the camera; writes OUT_camera.yml")
+    p.add_argument("--report", type=Path, help="folder for the pictures and report.pdf")
+    p.add_argument("--workers", type=int, help="processes for detection (default: all cores)")
+    p.add_argument("--out", type=Path, required=True, help="map file to write (.yml)")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run_map)
+
     p = sub.add_parser("simulate", help="render a synthetic video with exact ground truth", description=HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--design", type=Path, required=True, help="design.yml written by ram design (design.json beside it)")
@@ -48,6 +72,15 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
+
+
+def run_map(args) -> int:
+    from .map_cmd import run_map as work
+
+    work(args.input, args.camera, args.marker_mm, args.dictionary, out=args.out, design=args.design,
+         refine_intrinsics=args.refine_intrinsics, report=args.report, force=args.force, quiet=args.quiet,
+         workers=args.workers)
+    return 0
 
 
 def run(args) -> int:

@@ -103,7 +103,7 @@ def undistort_normalized(xy_d: np.ndarray, dist: np.ndarray, *, iterations: int 
     for _ in range(iterations):
         f, J = distort(xy, dist, jacobian=True)
         r = f - xy_d
-        step = np.linalg.solve(J, r[..., None])[..., 0]
+        step = _solve2(J, r)
         xy -= step
         if np.nanmax(np.abs(step), initial=0.0) < tol:
             break
@@ -112,9 +112,26 @@ def undistort_normalized(xy_d: np.ndarray, dist: np.ndarray, *, iterations: int 
     xy[bad] = np.nan
     if not jacobian:
         return xy
-    Jinv = np.linalg.inv(J)
+    Jinv = _inv2(J)
     Jinv[bad] = np.nan
     return xy, Jinv
+
+
+def _inv2(J: np.ndarray) -> np.ndarray:
+    """Inverse of (...,2,2) matrices in closed form (much faster than np.linalg.inv on millions)."""
+    a, b, c, d = J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1]
+    det = a * d - b * c
+    out = np.empty_like(J)
+    out[..., 0, 0], out[..., 0, 1] = d / det, -b / det
+    out[..., 1, 0], out[..., 1, 1] = -c / det, a / det
+    return out
+
+
+def _solve2(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Solve J x = r for (...,2,2) J and (...,2) r in closed form."""
+    a, b, c, d = J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1]
+    det = a * d - b * c
+    return np.stack([(d * r[..., 0] - b * r[..., 1]) / det, (a * r[..., 1] - c * r[..., 0]) / det], axis=-1)
 
 
 def unproject(uv: np.ndarray, K: np.ndarray, dist: np.ndarray, *, jacobian: bool = False):

@@ -78,10 +78,15 @@ class RayMap:
     J: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(repr=False)   # J00, J01, J10, J11
 
     @classmethod
-    def of(cls, camera: Camera) -> "RayMap":
+    def of(cls, camera: Camera, *, jacobians: bool = True) -> "RayMap":
+        """``jacobians=False`` skips J (the corner refiner needs only the rays): about half the time."""
         v, u = np.mgrid[0:camera.height, 0:camera.width].astype(float)
-        xy, J = camera.unproject(np.stack([u, v], axis=-1), jacobian=True)
-        comps = tuple(np.ascontiguousarray(J[..., i, j]) for i in range(2) for j in range(2))
+        uv = np.stack([u, v], axis=-1)
+        if jacobians:
+            xy, J = camera.unproject(uv, jacobian=True)
+            comps = tuple(np.ascontiguousarray(J[..., i, j]) for i in range(2) for j in range(2))
+        else:
+            xy, comps = camera.unproject(uv), ()
         return cls(camera, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), comps)
 
 

@@ -103,3 +103,25 @@ def write_text(out: Path, text: str) -> None:
     """Write ``text`` to ``out`` atomically."""
     with staged_file(out) as tmp:
         tmp.write_text(text)
+
+
+@contextlib.contextmanager
+def staged_files(outs: list[Path]) -> Iterator[list[Path]]:
+    """Like ``staged_file`` for several outputs at once: all are renamed into place only when the block
+    succeeds, so an interrupted run leaves none of them half-written or out of step with the others."""
+    outs = [Path(o).resolve() for o in outs]
+    tmps = []
+    try:
+        for out in outs:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.parent, suffix=out.suffix)
+            os.close(fd)
+            os.chmod(name, 0o666 & ~_umask())
+            tmps.append(Path(name))
+        yield tmps
+    except BaseException:
+        for t in tmps:
+            t.unlink(missing_ok=True)
+        raise
+    for t, out in zip(tmps, outs):
+        os.replace(t, out)

@@ -1,0 +1,273 @@
+"""Sparse bundle adjustment of marker poses, frame poses and (optionally) intrinsics.
+
+Functional core: ``corner_residuals`` gives residuals and analytic Jacobians for every observation (one
+marker in one frame: four corners, eight residuals); ``solve`` runs Levenberg-Marquardt with the frame
+poses eliminated by the Schur complement (each frame is a 6x6 block), robust (Huber) weights per corner, the
+gauge fixed by one marker and the scale by the known marker size.
+
+Written here rather than with scipy's least_squares because the Schur complement makes each iteration a
+small dense solve (6 x markers + intrinsics unknowns) whatever the number of frames, which is what keeps
+450 frames under a second; ``tests/test_bundle.py`` checks the Jacobians against finite differences.
+
+Pose updates are left-multiplicative: R <- Exp(w) R, t <- t + v, so every state is a valid pose.
+Frames: a marker's pose is ``T_map_marker`` (R_m, t_m), a frame's is ``T_cam_map`` (R_f, t_f).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ramdesign.transforms import R_from_r
+
+from .projection import distort, project
+
+INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def _skew(p: np.ndarray) -> np.ndarray:
+    """(...,3) -> (...,3,3) matrices [p]x with [p]x q = p x q."""
+    z = np.zeros(p.shape[:-1])
+    return np.stack([np.stack([z, -p[..., 2], p[..., 1]], -1),
+                     np.stack([p[..., 2], z, -p[..., 0]], -1),
+                     np.stack([-p[..., 1], p[..., 0], z], -1)], -2)
+
+
+def _exp_batch(w: np.ndarray) -> np.ndarray:
+    return np.array([R_from_r(x) for x in w]) if len(w) else np.zeros((0, 3, 3))
+
+
+@dataclass
+class Problem:
+    """Observations: obs_f (O,), obs_m (O,) indices; uv (O,4,2) observed corners, px; X (4,3) marker corners
+    in the marker frame (m). State: R_m (M,3,3), t_m (M,3), R_f (F,3,3), t_f (F,3), K (3,3), dist (14,)."""
+
+    obs_f: np.ndarray
+    obs_m: np.ndarray
+    uv: np.ndarray
+    X: np.ndarray
+    R_m: np.ndarray
+    t_m: np.ndarray
+    R_f: np.ndarray
+    t_f: np.ndarray
+    K: np.ndarray
+    dist: np.ndarray
+    root: int = 0
+    refine_intrinsics: bool = False
+    active: np.ndarray = field(default=None)   # (O,) bool: observations in use
+
+    def __post_init__(self):
+        if self.active is None:
+            self.active = np.ones(len(self.obs_f), bool)
+
+
+def corner_residuals(P: Problem, *, jacobians: bool = True):
+    """Residuals r (O,4,2) = projected - observed, and Jacobians d r / d state:
+    J_f (O,4,2,6) for the frame pose, J_m (O,4,2,6) for the marker pose, J_i (O,4,2,9) for the intrinsics
+    (fx fy cx cy k1 k2 p1 p2 k3), each in the (w, v) left-perturbation of its pose."""
+    Rm, tm = P.R_m[P.obs_m], P.t_m[P.obs_m]
+    Rf, tf = P.R_f[P.obs_f], P.t_f[P.obs_f]
+    q = np.einsum("oij,kj->oki", Rm, P.X)                     # R_m X   (O,4,3)
+    pm = q + tm[:, None, :]
+    pc = np.einsum("oij,okj->oki", Rf, pm) + tf[:, None, :]
+    if not jacobians:
+        return project(pc, P.K, P.dist) - P.uv
+    uv, Jp = project(pc, P.K, P.dist, jacobian=True)          # (O,4,2), (O,4,2,3)
+    r = uv - P.uv
+    # R_f <- Exp(w) R_f moves R_f p_m (not the translation): d p_c / d w = -[R_f p_m]x
+    Jf = np.concatenate([np.einsum("okab,okbc->okac", Jp, -_skew(pc - tf[:, None, :])), Jp], axis=-1)
+    JpR = np.einsum("okab,obc->okac", Jp, Rf)
+    Jm = np.concatenate([np.einsum("okab,okbc->okac", JpR, -_skew(q)), JpR], axis=-1)
+    Ji = _intrinsics_jacobian(pc, P.K, P.dist) if P.refine_intrinsics else None
+    return r, Jf, Jm, Ji
+
+
+def _intrinsics_jacobian(pc: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    xy = pc[..., :2] / pc[..., 2:3]
+    xd = distort(xy, dist)
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    k4, k5, k6 = dist[5:8]
+    b = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    fx, fy = K[0, 0], K[1, 1]
+    J = np.zeros(pc.shape[:-1] + (2, 9))
+    J[..., 0, 0] = xd[..., 0]
+    J[..., 1, 1] = xd[..., 1]
+    J[..., 0, 2] = 1.0
+    J[..., 1, 3] = 1.0
+    for col, (gx, gy) in zip((4, 5, 8), ((x * r2, y * r2), (x * r2 ** 2, y * r2 ** 2), (x * r2 ** 3, y * r2 ** 3))):
+        J[..., 0, col] = fx * gx / b
+        J[..., 1, col] = fy * gy / b
+    J[..., 0, 6] = fx * 2 * x * y
+    J[..., 1, 6] = fy * (r2 + 2 * y * y)
+    J[..., 0, 7] = fx * (r2 + 2 * x * x)
+    J[..., 1, 7] = fy * 2 * x * y
+    return J
+
+
+def apply_step(P: Problem, d_frames: np.ndarray, d_markers: np.ndarray, d_intr: np.ndarray | None) -> Problem:
+    """A new problem with the state moved by the steps (F,6), (M,6), (9,)."""
+    K, dist = P.K.copy(), P.dist.copy()
+    if d_intr is not None:
+        K[0, 0] += d_intr[0]
+        K[1, 1] += d_intr[1]
+        K[0, 2] += d_intr[2]
+        K[1, 2] += d_intr[3]
+        dist[[0, 1, 2, 3, 4]] += d_intr[[4, 5, 6, 7, 8]]
+    return Problem(P.obs_f, P.obs_m, P.uv, P.X,
+                   np.einsum("mij,mjk->mik", _exp_batch(d_markers[:, :3]), P.R_m), P.t_m + d_markers[:, 3:],
+                   np.einsum("fij,fjk->fik", _exp_batch(d_frames[:, :3]), P.R_f), P.t_f + d_frames[:, 3:],
+                   K, dist, P.root, P.refine_intrinsics, P.active)
+
+
+def huber_weights(r: np.ndarray, delta: float) -> np.ndarray:
+    """(O,4) IRLS weights of the per-corner residual norms."""
+    n = np.linalg.norm(r, axis=-1)
+    return np.where(n <= delta, 1.0, delta / np.maximum(n, 1e-12))
+
+
+@dataclass
+class Normal:
+    """The normal equations, frames eliminated: S (G,G), rhs (G,), plus what back-substitution needs."""
+
+    S: np.ndarray
+    rhs: np.ndarray
+    Uinv: np.ndarray
+    W: np.ndarray
+    bf: np.ndarray
+    cost: float
+
+
+def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
+    r, Jf, Jm, Ji = corner_residuals(P)
+    F, M = len(P.R_f), len(P.R_m)
+    a = P.active.astype(float)[:, None] * w                    # (O,4)
+    nI = 9 if P.refine_intrinsics else 0
+    G = 6 * (M - 1) + nI
+    col0 = np.full(M, G, int)                                  # the root's columns go to a dummy slot
+    others = [m for m in range(M) if m != P.root]
+    col0[others] = 6 * np.arange(len(others))
+    cols = col0[P.obs_m][:, None] + np.arange(6)[None, :]      # (O,6)
+    cols[P.obs_m == P.root] = G
+    wr = a[..., None] * r                                      # weighted residuals (O,4,2)
+    U = np.zeros((F, 6, 6))
+    np.add.at(U, P.obs_f, np.einsum("okrp,ok,okrq->opq", Jf, a, Jf))
+    bf = np.zeros((F, 6))
+    np.add.at(bf, P.obs_f, np.einsum("okrp,okr->op", Jf, wr))
+    V = np.zeros((G + 1, G + 1))
+    Vmm = np.einsum("okrp,ok,okrq->opq", Jm, a, Jm)
+    np.add.at(V, (cols[:, :, None], cols[:, None, :]), Vmm)
+    bg = np.zeros(G + 1)
+    np.add.at(bg, cols, np.einsum("okrp,okr->op", Jm, wr))
+    W = np.zeros((F, G + 1, 6))                                # frame-global coupling, transposed
+    np.add.at(W, (P.obs_f[:, None], cols), np.einsum("okrp,ok,okrq->opq", Jm, a, Jf))
+    if nI:
+        ic = np.arange(G - nI, G)
+        V[np.ix_(ic, ic)] += np.einsum("okrp,ok,okrq->pq", Ji, a, Ji)
+        Vmi = np.einsum("okrp,ok,okrq->opq", Jm, a, Ji)        # (O,6,9)
+        np.add.at(V, (cols[:, :, None], ic[None, None, :]), Vmi)
+        np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
+        bg[ic] += np.einsum("okrp,okr->p", Ji, wr)
+        np.add.at(W, (P.obs_f[:, None], ic[None, :]), np.einsum("okrp,ok,okrq->opq", Ji, a, Jf))
+    V, bg, W = V[:G, :G], bg[:G], W[:, :G, :]
+    Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
+    Uinv = np.linalg.inv(Ud)
+    Vd = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
+    WU = np.einsum("fgi,fij->fgj", W, Uinv)                    # (F,G,6)
+    S = Vd - np.einsum("fgj,fhj->gh", WU, W)
+    rhs = bg - np.einsum("fgj,fj->g", WU, bf)
+    cost = float(np.sum(a[..., None] * r * r))
+    return Normal(S, rhs, Uinv, W, bf, cost)
+
+
+def weighted_cost(P: Problem, w: np.ndarray) -> float:
+    r = corner_residuals(P, jacobians=False)
+    return float(np.sum((P.active.astype(float)[:, None] * w)[..., None] * r * r))
+
+
+def solve(P: Problem, *, delta_px: float = 1.0, iterations: int = 50, tol: float = 1e-9, progress=None):
+    """Levenberg-Marquardt on Huber-weighted residuals. Returns (problem, info).
+
+    The weights are set from the residuals at the start and held during the solve (one IRLS step per
+    call): re-weighting inside LM changes the objective under it and slows it to a crawl. Callers re-weight
+    by calling again, as ``mapping.build_map`` does between its outlier-rejection rounds.
+    """
+    lam = 1e-4
+    r = corner_residuals(P, jacobians=False)
+    w = huber_weights(r, delta_px)
+    history = []
+    for it in range(iterations):
+        ne = normal_equations(P, w, lam)
+        try:
+            dg = -np.linalg.solve(ne.S, ne.rhs)
+        except np.linalg.LinAlgError:
+            lam *= 10
+            continue
+        df = -np.einsum("fij,fj->fi", ne.Uinv, ne.bf + np.einsum("fgi,g->fi", ne.W, dg))
+        M = len(P.R_m)
+        dm = np.zeros((M, 6))
+        others = [m for m in range(M) if m != P.root]
+        dm[others] = dg[: 6 * (M - 1)].reshape(-1, 6)
+        di = dg[6 * (M - 1):] if P.refine_intrinsics else None
+        cand = apply_step(P, df, dm, di)
+        new_cost = weighted_cost(cand, w)
+        if new_cost < ne.cost:
+            rel = (ne.cost - new_cost) / max(ne.cost, 1e-300)
+            P = cand
+            lam = max(lam * 0.3, 1e-9)
+            history.append(new_cost)
+            if progress:
+                progress(it, new_cost)
+            if rel < tol:
+                break
+        else:
+            lam *= 10
+            if lam > 1e8:
+                break
+    return P, {"iterations": len(history), "cost": history[-1] if history else None}
+
+
+def marker_covariance(P: Problem, w: np.ndarray) -> tuple[np.ndarray, float]:
+    """Covariance (G,G) of the global parameters (markers but the root, then intrinsics), frames
+    marginalised, scaled by the residual variance; and that variance (px^2)."""
+    ne = normal_equations(P, w, 0.0)
+    n_res = int(8 * P.active.sum())
+    n_par = 6 * len(P.R_f) + ne.S.shape[0]
+    sigma2 = ne.cost / max(n_res - n_par, 1)
+    return np.linalg.pinv(ne.S) * sigma2, sigma2
+
+
+def cluster_covariance(P: Problem, w: np.ndarray, clusters: np.ndarray) -> np.ndarray:
+    """Cluster-robust (sandwich) covariance of the global parameters, frames marginalised.
+
+    clusters: (F,) group label per frame (for example contiguous stretches of the video). Errors that are
+    correlated within a cluster (the same view biasing a marker's corners in neighbouring frames) are
+    counted once per cluster rather than once per frame, which the textbook inverse-Hessian covariance
+    does not do. Cov = S^-1 (sum_c s_c s_c^T) S^-1 * C / (C - 1), s_c the reduced score of cluster c.
+    """
+    ne = normal_equations(P, w, 0.0)
+    r, Jf, Jm, Ji = corner_residuals(P)
+    F, M = len(P.R_f), len(P.R_m)
+    G = ne.S.shape[0]
+    a = P.active.astype(float)[:, None] * w
+    wr = a[..., None] * r
+    nI = 9 if P.refine_intrinsics else 0
+    col0 = np.full(M, G, int)
+    others = [m for m in range(M) if m != P.root]
+    col0[others] = 6 * np.arange(len(others))
+    cols = col0[P.obs_m][:, None] + np.arange(6)[None, :]
+    cols[P.obs_m == P.root] = G
+    bgf = np.zeros((F, G + 1))
+    np.add.at(bgf, (P.obs_f[:, None], cols), np.einsum("okrp,okr->op", Jm, wr))
+    if nI:
+        bgf[:, G - nI:G] += 0.0
+        np.add.at(bgf, (P.obs_f[:, None], np.arange(G - nI, G)[None, :]), np.einsum("okrp,okr->op", Ji, wr))
+    bgf = bgf[:, :G]
+    s_f = bgf - np.einsum("fgi,fij,fj->fg", ne.W, ne.Uinv, ne.bf)      # reduced score per frame
+    labels = np.unique(clusters)
+    s_c = np.array([s_f[clusters == c].sum(axis=0) for c in labels])
+    C = len(labels)
+    meat = s_c.T @ s_c * (C / max(C - 1, 1))
+    Sinv = np.linalg.pinv(ne.S)
+    return Sinv @ meat @ Sinv

@@ -1,0 +1,144 @@
+"""``ram map``: a video (or images) of the fabricated target -> its measured marker map and a report."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ramdesign.atomic import check_output_dir, check_output_file, staged_dir, staged_files
+from ramdesign.dictionaries import resolve_dictionary
+from ramdesign.errors import UserError
+from ramdesign.markermap import MarkerMap
+from ramdesign.transforms import invert_T, r_from_R
+
+from .camera import Camera
+from .detect import detect_all
+from .frames import open_frames
+from .mapping import MapperConfig, MapResult, build_map
+
+
+def rigid_fit(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(4,4) T minimising |T A - B| over matched (n,3) points (Kabsch, no scale)."""
+    ca, cb = A.mean(axis=0), B.mean(axis=0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, cb - R @ ca
+    return T
+
+
+def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
+    """Per marker: centre offset (mm) and rotation (deg) of the measured marker from its design pose."""
+    out = {}
+    for mid in mapped.ids:
+        if mid not in design.corners_m:
+            continue
+        a, b = mapped.corners_m[mid], design.corners_m[mid]
+        T = rigid_fit(b, a)
+        out[mid] = {"offset_mm": float(np.linalg.norm(a.mean(axis=0) - b.mean(axis=0)) * 1000.0),
+                    "offset_xyz_mm": ((a.mean(axis=0) - b.mean(axis=0)) * 1000.0).tolist(),
+                    "rotation_deg": float(np.degrees(np.linalg.norm(r_from_R(T[:3, :3]))))}
+    return out
+
+
+def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, dictionary: str, *, out: Path,
+            design: Path | None = None, refine_intrinsics: bool = False, report: Path | None = None,
+            force: bool = False, quiet: bool = False, workers: int | None = None) -> dict:
+    # --- everything that can be wrong with the input is found before any work ---------------------------
+    d = resolve_dictionary(dictionary)
+    camera = Camera.load(camera_path)
+    design_map = MarkerMap.load(design) if design is not None else None
+    if marker_mm is None:
+        if design_map is None:
+            raise UserError("--marker-mm is required (the printed marker side, border included) unless "
+                            "--design gives it")
+        marker_mm = float(np.mean([design_map.marker_side_m(i) for i in design_map.ids]) * 1000.0)
+    if not (math.isfinite(marker_mm) and marker_mm > 0):
+        raise UserError(f"--marker-mm must be a positive size in mm, got {marker_mm:g}")
+    source = open_frames(input_spec)
+    if source.size != (camera.width, camera.height):
+        raise UserError(f"{camera_path} is for {camera.width}x{camera.height} images but the input is "
+                        f"{source.size[0]}x{source.size[1]}: use the camera file of this camera and resolution")
+    out = Path(out)
+    check_output_file(out, force=force)
+    sidecar = out.with_suffix(".json")
+    cam_out = out.with_name(out.stem + "_camera.yml")
+    for extra in [sidecar] + ([cam_out] if refine_intrinsics else []):
+        check_output_file(extra, force=force, flag="")
+    if report is not None:
+        check_output_dir(Path(report), force=force, flag="--report ")
+    valid = set(design_map.ids) if design_map is not None else None
+
+    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet)
+    if len(dets) == 0:
+        raise UserError(f"{input_spec}: no frame could be read")
+    if not quiet:
+        print("bundle adjustment ...", file=sys.stderr, flush=True)
+
+    def step(it, cost):
+        if not quiet:
+            print(f"  iteration {it + 1}: cost {cost:.6g}", file=sys.stderr, flush=True)
+
+    res = build_map(dets, camera, MapperConfig(marker_m=marker_mm / 1000.0, refine_intrinsics=refine_intrinsics),
+                    progress=step)
+    mm = res.marker_map(d.file_name, marker_mm / 1000.0)
+    T_out_map = np.eye(4)
+    frame_name = f"marker {res.root} (the most seen)"
+    devs = None
+    if design_map is not None:
+        common = [i for i in mm.ids if i in design_map.corners_m]
+        if len(common) < 2:
+            raise UserError("fewer than two mapped markers are in the design map: check --design and --dictionary")
+        T_out_map = rigid_fit(np.vstack([mm.corners_m[i] for i in common]),
+                              np.vstack([design_map.corners_m[i] for i in common]))
+        frame_name = "RAM (aligned to the design by the marker corners)"
+    mm = MarkerMap(mm.dictionary, {i: c @ T_out_map[:3, :3].T + T_out_map[:3, 3] for i, c in mm.corners_m.items()})
+    if design_map is not None:
+        devs = deviations(mm, design_map)
+    summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map)
+    with staged_files([out, sidecar] + ([cam_out] if refine_intrinsics else [])) as tmps:
+        tmps[0].write_text(mm.to_yaml())
+        tmps[1].write_text(json.dumps(summary, indent=2) + "\n")
+        if refine_intrinsics:
+            res.camera.save(tmps[2])
+        if report is not None:
+            from . import report as rep
+
+            with staged_dir(Path(report)) as rtmp:
+                rep.write_report(rtmp, {
+                    "map3d": rep.map_figure(mm.corners_m, design_map.corners_m if design_map else None),
+                    "residuals": rep.residual_figure(res.residuals_px, res.marker_rms_px),
+                    "covisibility": rep.covisibility_figure(sorted(res.poses), res.covisible)})
+    if not quiet:
+        worst = max(res.marker_rms_px.values())
+        print(f"wrote {out}: {len(mm.ids)} markers from {len(res.frames_used)} of {res.frames_read} frames, "
+              f"residual {res.sigma_px:.4f} px per axis (worst marker {worst:.4f} px RMS), "
+              f"{len(res.rejected)} observations rejected", file=sys.stderr)
+    return summary
+
+
+def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, devs, input_spec: str,
+             T_out_map: np.ndarray) -> dict:
+    sig = res.corner_sigma_mm()
+    R = T_out_map[:3, :3]
+    markers = {}
+    for m in mm.ids:
+        cov = np.einsum("ij,kjl,ml->kim", R, res.corner_cov_m2[sorted(res.poses).index(m)], R) * 1e6
+        markers[str(m)] = {"observations": res.marker_obs[m], "reprojection_rms_px": res.marker_rms_px[m],
+                           "corner_sigma_mm": sig[sorted(res.poses).index(m)],
+                           "corner_covariance_mm2": cov.tolist()}
+        if devs is not None and m in devs:
+            markers[str(m)]["as_built_deviation"] = devs[m]
+    return {
+        "input": str(input_spec), "frame": frame_name, "marker_mm": marker_mm, "units": "m",
+        "frames_read": res.frames_read, "frames_used": len(res.frames_used), "observations": res.n_observations,
+        "residual_sigma_px": res.sigma_px, "iterations": res.iterations,
+        "rejected_observations": [{"frame": f, "marker": m, "rms_px": r} for f, m, r in res.rejected],
+        "markers": markers, "camera_refined": res.camera.K.tolist() if res.camera is not None else None,
+        "timings_s": res.timings_s, "T_out_map": T_out_map.tolist(), "T_map_out": invert_T(T_out_map).tolist(),
+    }

@@ -1,0 +1,173 @@
+"""The initial map: per-marker poses (IPPE), the pose quiver, a spanning tree, rotation and translation
+averaging over the quiver's best edges, and initial frame poses (Munoz-Salinas et al. 2018, section 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ramdesign.errors import UserError
+from ramdesign.geometry import marker_corners_local
+from ramdesign.transforms import T_from_rt, invert_T, transform_points
+
+from .camera import Camera
+
+AMBIGUITY_RATIO = 3.0      # IPPE: the second solution must reproject this much worse to trust the first
+
+
+@dataclass(frozen=True)
+class MarkerView:
+    frame: int
+    marker: int
+    T_cam_marker: np.ndarray
+    err_px: float
+    ambiguous: bool
+
+
+def ippe_views(camera: Camera, frame: int, ids: np.ndarray, corners: np.ndarray, marker_m: float) -> list[MarkerView]:
+    """Both IPPE solutions for each marker; keep the better, flag the ambiguous ones."""
+    import cv2
+
+    obj = marker_corners_local(marker_m)
+    out = []
+    for mid, c in zip(ids, corners):
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, c.reshape(4, 1, 2), camera.K, camera.dist,
+                                                   flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if n == 0:
+            continue
+        errs = np.ravel(errs) if errs is not None else np.zeros(n)
+        order = np.argsort(errs)
+        best = order[0]
+        ambiguous = n > 1 and errs[order[1]] < AMBIGUITY_RATIO * max(errs[best], 0.05)
+        T = T_from_rt(np.r_[np.ravel(rvecs[best]), np.ravel(tvecs[best])])
+        out.append(MarkerView(frame, int(mid), T, float(errs[best]), bool(ambiguous)))
+    return out
+
+
+def _project_so3(M: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Camera, marker_m: float,
+                      *, root: int | None = None):
+    """Marker poses T_root_marker from the quiver. Returns (root id, {id: (4,4)}, edges used)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+
+    idx = {m: i for i, m in enumerate(marker_ids)}
+    by_frame: dict[int, list[MarkerView]] = {}
+    for v in views:
+        if not v.ambiguous:
+            by_frame.setdefault(v.frame, []).append(v)
+    # best edge per pair: lowest sum of reprojection errors, weighted by how oblique/small they are
+    best: dict[tuple[int, int], tuple[float, np.ndarray]] = {}
+    for vs in by_frame.values():
+        for a in range(len(vs)):
+            for b in range(a + 1, len(vs)):
+                va, vb = sorted((vs[a], vs[b]), key=lambda v: v.marker)
+                cost = va.err_px + vb.err_px + 1e-3 * (va.T_cam_marker[2, 3] + vb.T_cam_marker[2, 3])
+                key = (va.marker, vb.marker)
+                if key not in best or cost < best[key][0]:
+                    best[key] = (cost, invert_T(va.T_cam_marker) @ vb.T_cam_marker)   # T_a_b
+    n = len(marker_ids)
+    if not best:
+        raise UserError("no frame shows two markers clearly enough to relate them: record a video in which "
+                        "at least two markers are seen together, at several angles")
+    rows = [idx[a] for a, b in best]
+    cols = [idx[b] for a, b in best]
+    vals = [c + 1e-6 for c, _ in best.values()]
+    G = csr_matrix((vals, (rows, cols)), shape=(n, n))
+    ncomp, labels = connected_components(G, directed=False)
+    if ncomp > 1:
+        pieces = [sorted(marker_ids[i] for i in range(n) if labels[i] == c) for c in range(ncomp)]
+        raise UserError("the markers fall into separate groups never seen together: "
+                        + " | ".join(",".join(map(str, p)) for p in pieces)
+                        + ": record views that show markers of different groups at once")
+    counts = {m: 0 for m in marker_ids}
+    for v in views:
+        counts[v.marker] += 1
+    if root is None:
+        root = max(marker_ids, key=lambda m: (counts[m], -m))
+    tree = minimum_spanning_tree(G).tocoo()
+    adj: dict[int, list[tuple[int, np.ndarray]]] = {i: [] for i in range(n)}
+    for i, j in zip(tree.row, tree.col):
+        a, b = marker_ids[i], marker_ids[j]
+        key = (a, b) if (a, b) in best else (b, a)
+        T_ab = best[key][1] if key == (a, b) else invert_T(best[key][1])
+        adj[i].append((j, T_ab))
+        adj[j].append((i, invert_T(T_ab)))
+    poses = {idx[root]: np.eye(4)}
+    stack = [idx[root]]
+    while stack:
+        i = stack.pop()
+        for j, T_ij in adj[i]:
+            if j not in poses:
+                poses[j] = poses[i] @ T_ij
+                stack.append(j)
+    poses = _average(poses, best, idx, root_index=idx[root])
+    return root, {marker_ids[i]: T for i, T in poses.items()}, best
+
+
+def _average(poses: dict[int, np.ndarray], best, idx, *, root_index: int, sweeps: int = 20) -> dict[int, np.ndarray]:
+    """Spread the loop error over all quiver edges: chordal rotation averaging (Gauss-Seidel sweeps), then
+    translations by linear least squares, the root fixed."""
+    R = {i: T[:3, :3].copy() for i, T in poses.items()}
+    edges = [(idx[a], idx[b], T, 1.0 / (c + 1e-3)) for (a, b), (c, T) in best.items()]
+    for _ in range(sweeps):
+        for i in R:
+            if i == root_index:
+                continue
+            acc = np.zeros((3, 3))
+            for a, b, T, w in edges:
+                if b == i:
+                    acc += w * R[a] @ T[:3, :3]            # R_b = R_a R_ab
+                elif a == i:
+                    acc += w * R[b] @ T[:3, :3].T          # R_a = R_b R_ab^T
+            if np.any(acc):
+                R[i] = _project_so3(acc)
+    order = sorted(R)
+    col = {i: k for k, i in enumerate(o for o in order if o != root_index)}
+    A, rhs, wts = [], [], []
+    for a, b, T, w in edges:
+        # t_b - t_a = R_a t_ab
+        row = np.zeros((3, 3 * len(col)))
+        if b in col:
+            row[:, 3 * col[b]:3 * col[b] + 3] += np.eye(3)
+        if a in col:
+            row[:, 3 * col[a]:3 * col[a] + 3] -= np.eye(3)
+        A.append(row * np.sqrt(w))
+        rhs.append(R[a] @ T[:3, 3] * np.sqrt(w))
+    t = np.linalg.lstsq(np.vstack(A), np.concatenate(rhs), rcond=None)[0] if col else np.zeros(0)
+    out = {}
+    for i in R:
+        T = np.eye(4)
+        T[:3, :3] = R[i]
+        T[:3, 3] = 0.0 if i == root_index else t[3 * col[i]:3 * col[i] + 3]
+        out[i] = T
+    return out
+
+
+def frame_pose(camera: Camera, ids: np.ndarray, corners: np.ndarray, marker_poses: dict[int, np.ndarray],
+               marker_m: float):
+    """T_cam_map of one frame from all its mapped markers (SQPnP, then LM); None if it cannot be had."""
+    import cv2
+
+    local = marker_corners_local(marker_m)
+    obj, img = [], []
+    for mid, c in zip(ids, corners):
+        if int(mid) in marker_poses:
+            obj.append(transform_points(marker_poses[int(mid)], local))
+            img.append(c)
+    if len(obj) < 1:
+        return None
+    obj = np.vstack(obj)
+    img = np.vstack(img)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok:
+        return None
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, rvec, tvec)
+    return T_from_rt(np.r_[rvec.ravel(), tvec.ravel()])
