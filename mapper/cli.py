@@ -33,7 +33,48 @@ Writes OUT (the map), OUT.json (frames used, per-marker residuals, observation c
 uncertainty, as-built deviations with --design) and with --report a folder of pictures and report.pdf."""
 
 
+def _squares(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected COLSxROWS such as 7x5, got {text!r}") from None
+    return a, b
+
+
 def register(sub) -> None:
+    p = sub.add_parser("board", help="write a printable ChArUco calibration board",
+                       description="Write board.pdf (exact scale, PrintScaling None, 100 mm check bar) and board.yml.")
+    p.add_argument("--squares", type=_squares, default=(7, 5), help="COLSxROWS chessboard squares (default 7x5)")
+    p.add_argument("--square-mm", type=float, default=30.0)
+    p.add_argument("--marker-mm", type=float, default=22.0)
+    p.add_argument("--dictionary", default="DICT_5X5_100")
+    p.add_argument("--legacy-pattern", action="store_true", help="OpenCV < 4.6 layout (even row counts)")
+    p.add_argument("--paper", default="A4", type=str.upper, choices=["A4", "LETTER"])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run_board)
+
+    p = sub.add_parser("calibrate", help="calibrate the camera from views of a ChArUco board",
+                       description="Calibrate a camera from a video, folder or glob of ChArUco board views. "
+                                   "Writes OUT (OpenCV camera file) and OUT.json (RMS, standard deviations, "
+                                   "per-view errors, views used, warnings).")
+    p.add_argument("input")
+    p.add_argument("--board", type=Path, help="board.yml written by ram board")
+    p.add_argument("--squares", type=_squares, help="COLSxROWS, instead of --board")
+    p.add_argument("--square-mm", type=float)
+    p.add_argument("--marker-mm", type=float)
+    p.add_argument("--dictionary", default="DICT_5X5_100")
+    p.add_argument("--legacy-pattern", action="store_true")
+    p.add_argument("--invert", action="store_true", help="the board is printed white on black")
+    p.add_argument("--flip", action="store_true", help="the video is mirrored left-right")
+    p.add_argument("--max-views", type=int, default=60, help="diverse views chosen from a long video (default 60)")
+    p.add_argument("--report", type=Path, help="folder for coverage.png")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run_calibrate)
+
     p = sub.add_parser("map", help="measure the target's marker map from a video", description=MAP_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", help="video file, folder of images (natural order) or glob")
@@ -72,6 +113,34 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
+
+
+def run_board(args) -> int:
+    from .board import BoardConfig
+    from .calibrate_cmd import run_board as work
+
+    cfg = BoardConfig(args.squares[0], args.squares[1], args.square_mm, args.marker_mm, args.dictionary,
+                      args.legacy_pattern)
+    work(cfg, args.paper, args.out, force=args.force, quiet=args.quiet)
+    return 0
+
+
+def run_calibrate(args) -> int:
+    from ramdesign.errors import UserError
+
+    from .board import BoardConfig
+    from .calibrate_cmd import run_calibrate as work
+
+    if args.board is not None:
+        board = BoardConfig.load(args.board)
+    elif args.squares and args.square_mm and args.marker_mm:
+        board = BoardConfig(args.squares[0], args.squares[1], args.square_mm, args.marker_mm, args.dictionary,
+                            args.legacy_pattern)
+    else:
+        raise UserError("give --board board.yml, or --squares, --square-mm and --marker-mm")
+    work(args.input, board, args.out, invert=args.invert, flip=args.flip, report=args.report,
+         max_views=args.max_views, force=args.force, quiet=args.quiet)
+    return 0
 
 
 def run_map(args) -> int:

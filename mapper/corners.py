@@ -34,6 +34,7 @@ IN_WHITE_MODULES = 0.5
 IN_BLACK_MODULES = 0.5
 END_MODULES = 1.15      # leave out this much of each edge next to the corners
 MAX_PIXELS_PER_EDGE = 900
+MIN_MODULE_PX = 4.0      # below this, blur and pixels leave too little border to fit
 MAX_HALF_WIDTH_PX = 1e9   # no cap: a window recentred on a biased first guess would not be symmetric
 
 
@@ -108,7 +109,7 @@ class EdgeRefiner:
                 # the band's width is set by the module size across this edge: the adjacent edges' length
                 mod_across = 0.5 * (lengths[k - 1] + lengths[(k + 1) % 4]) / m
                 mod_along = lengths[k] / m
-                if mod_across < 2.5 or mod_along < 2.5:
+                if mod_across < MIN_MODULE_PX or mod_along < MIN_MODULE_PX:
                     break
                 a, b = c[k], c[(k + 1) % 4]
                 reach = 1.5 * mod_across + 2.0

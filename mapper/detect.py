@@ -63,10 +63,11 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
     return FrameDetections(k, ids, refined, c, ok)
 
 
-def _init_worker():
+def _init_worker(dictionary, refiner, valid):
     import cv2
 
     cv2.setNumThreads(1)
+    _WORKER.update(det=_detector(dictionary), refiner=refiner, valid=valid)
 
 
 def _work(batch):
@@ -76,8 +77,13 @@ def _work(batch):
 
 def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,
                valid_ids: set[int] | None = None, refine: bool = True, progress: bool = True,
-               refiner: EdgeRefiner | None = None) -> list[FrameDetections]:
-    """Detect and refine markers in every frame of ``source``, in frame order."""
+               refiner: EdgeRefiner | None = None, start_method: str = "forkserver") -> list[FrameDetections]:
+    """Detect and refine markers in every frame of ``source``, in frame order.
+
+    start_method: how worker processes start. "forkserver" is safe anywhere; "fork" saves about two
+    seconds but only where this process has not yet run OpenCV's parallel code (a forked child inherits
+    its thread pool half-alive and can hang in it), as in a fresh ``ram map``.
+    """
     import multiprocessing as mp
 
     import cv2
@@ -86,19 +92,22 @@ def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary
     workers = workers or min(os.cpu_count() or 1, 8)
     if refine and refiner is None:
         refiner = EdgeRefiner.for_camera(camera, dictionary)
-    _WORKER.update(det=_detector(dictionary), refiner=refiner if refine else None, valid=valid_ids)
+    refiner = refiner if refine else None
     out: list[FrameDetections] = []
     bar = tqdm(total=source.count, desc="detecting", unit="frame", disable=not progress, file=sys.stderr)
     batch_size = 8
     try:
         if workers <= 1:
             cv2.setNumThreads(1)
+            det = _detector(dictionary)
             for k, g in source:
-                out.append(detect_one(k, g, _WORKER["det"], _WORKER["refiner"], valid_ids))
+                out.append(detect_one(k, g, det, refiner, valid_ids))
                 bar.update(1)
         else:
-            ctx = mp.get_context("fork")   # workers inherit the ray map and detector without pickling
-            with ctx.Pool(workers, initializer=_init_worker) as pool:
+            ctx = mp.get_context(start_method)
+            if start_method == "forkserver":
+                ctx.set_forkserver_preload(["mapper.detect"])
+            with ctx.Pool(workers, initializer=_init_worker, initargs=(dictionary, refiner, valid_ids)) as pool:
                 pending = []
                 batch = []
                 for item in source:
@@ -118,5 +127,4 @@ def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary
                     bar.update(len(res))
     finally:
         bar.close()
-        _WORKER.clear()
     return out

@@ -13,23 +13,12 @@ from ramdesign.atomic import check_output_dir, check_output_file, staged_dir, st
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
-from ramdesign.transforms import invert_T, r_from_R
+from ramdesign.transforms import invert_T, r_from_R, rigid_fit
 
 from .camera import Camera
 from .detect import detect_all
 from .frames import open_frames
 from .mapping import MapperConfig, MapResult, build_map
-
-
-def rigid_fit(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """(4,4) T minimising |T A - B| over matched (n,3) points (Kabsch, no scale)."""
-    ca, cb = A.mean(axis=0), B.mean(axis=0)
-    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, cb - R @ ca
-    return T
 
 
 def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
@@ -57,7 +46,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         if design_map is None:
             raise UserError("--marker-mm is required (the printed marker side, border included) unless "
                             "--design gives it")
-        marker_mm = float(np.mean([design_map.marker_side_m(i) for i in design_map.ids]) * 1000.0)
+        marker_mm = round(float(np.mean([design_map.marker_side_m(i) for i in design_map.ids]) * 1000.0), 6)
     if not (math.isfinite(marker_mm) and marker_mm > 0):
         raise UserError(f"--marker-mm must be a positive size in mm, got {marker_mm:g}")
     source = open_frames(input_spec)
@@ -74,7 +63,8 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         check_output_dir(Path(report), force=force, flag="--report ")
     valid = set(design_map.ids) if design_map is not None else None
 
-    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet)
+    # a fresh command process has run none of OpenCV's threads yet, so its workers may simply fork
+    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, start_method="fork")
     if len(dets) == 0:
         raise UserError(f"{input_spec}: no frame could be read")
     if not quiet:
@@ -100,7 +90,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     mm = MarkerMap(mm.dictionary, {i: c @ T_out_map[:3, :3].T + T_out_map[:3, 3] for i, c in mm.corners_m.items()})
     if design_map is not None:
         devs = deviations(mm, design_map)
-    summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map)
+    summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map, refine_intrinsics)
     with staged_files([out, sidecar] + ([cam_out] if refine_intrinsics else [])) as tmps:
         tmps[0].write_text(mm.to_yaml())
         tmps[1].write_text(json.dumps(summary, indent=2) + "\n")
@@ -123,7 +113,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
 
 
 def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, devs, input_spec: str,
-             T_out_map: np.ndarray) -> dict:
+             T_out_map: np.ndarray, refined: bool) -> dict:
     sig = res.corner_sigma_mm()
     R = T_out_map[:3, :3]
     markers = {}
@@ -139,6 +129,8 @@ def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, d
         "frames_read": res.frames_read, "frames_used": len(res.frames_used), "observations": res.n_observations,
         "residual_sigma_px": res.sigma_px, "iterations": res.iterations,
         "rejected_observations": [{"frame": f, "marker": m, "rms_px": r} for f, m, r in res.rejected],
-        "markers": markers, "camera_refined": res.camera.K.tolist() if res.camera is not None else None,
+        "markers": markers,
+        "camera_refined": {"camera_matrix": res.camera.K.tolist(), "distortion_coefficients": res.camera.dist.tolist()}
+        if refined else None,
         "timings_s": res.timings_s, "T_out_map": T_out_map.tolist(), "T_map_out": invert_T(T_out_map).tolist(),
     }

@@ -17,8 +17,19 @@ def _plt():
     return plt
 
 
-def map_figure(mapped: dict[int, np.ndarray], design: dict[int, np.ndarray] | None, exaggerate: float = 50.0):
-    """3D view: mapped markers (blue), design (grey), deviation drawn ``exaggerate`` times larger."""
+def _exaggerated(design: np.ndarray, mapped: np.ndarray, k: float) -> np.ndarray:
+    """The design marker moved by k times the rigid motion that takes it onto the mapped one."""
+    from ramdesign.transforms import R_from_r, r_from_R, rigid_fit
+
+    T = rigid_fit(design, mapped)
+    c = design.mean(axis=0)
+    R = R_from_r(k * r_from_R(T[:3, :3]))
+    shift = k * (mapped.mean(axis=0) - c)
+    return (design - c) @ R.T + c + shift
+
+
+def map_figure(mapped: dict[int, np.ndarray], design: dict[int, np.ndarray] | None, exaggerate: float = 20.0):
+    """3D view: mapped markers (blue), design (grey), each marker's rigid deviation ``exaggerate`` x larger."""
     plt = _plt()
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(111, projection="3d")
@@ -27,7 +38,7 @@ def map_figure(mapped: dict[int, np.ndarray], design: dict[int, np.ndarray] | No
         shown = c
         if design is not None and mid in design:
             d = design[mid] * 1000.0
-            shown = d + exaggerate * (c - d)
+            shown = _exaggerated(d, c, exaggerate)
             ax.plot(*np.vstack([d, d[:1]]).T, color="0.7", lw=1)
         ax.plot(*np.vstack([shown, shown[:1]]).T, color="tab:blue", lw=1.5)
         ax.scatter(*shown[0], color="tab:red", s=8)

@@ -51,7 +51,12 @@ def tile_origins_mm(cfg: DesignConfig) -> list[tuple[float, float]]:
 
 
 def _check_bar(c, cfg: DesignConfig) -> None:
-    w, _ = cfg.paper_mm
+    draw_check_bar(c, cfg.paper_mm[0])
+
+
+def draw_check_bar(c, page_w_mm: float) -> None:
+    """The 100 mm scale check bar with its instruction, at the foot of a page ``page_w_mm`` wide."""
+    w = page_w_mm
     x0 = (w - CHECK_BAR_MM) / 2.0
     y = PAGE_MARGIN_MM + 4.0
     c.setLineWidth(0.5)
@@ -65,7 +70,8 @@ def _check_bar(c, cfg: DesignConfig) -> None:
                         "'actual size' (no scaling).")
 
 
-def _marker_path(c, cells: np.ndarray, x0_mm: float, y0_mm: float, module_mm: float) -> None:
+def draw_marker_cells(c, cells: np.ndarray, x0_mm: float, y0_mm: float, module_mm: float) -> None:
+    """Ink cells (True) of a marker as one filled vector path; (x0, y0) its lower-left corner, mm."""
     p = c.beginPath()
     m = cells.shape[0]
     for r in range(m):
@@ -106,7 +112,7 @@ def _arrow(c, x: float, y: float, length: float) -> None:
 def _tile(c, cfg: DesignConfig, face: str, marker_id: int, x0: float, y0: float) -> None:
     d = cfg.dict_info
     off = cfg.quiet_mm
-    _marker_path(c, marker_cells(d, marker_id), x0 + off, y0 + off, cfg.module_mm)
+    draw_marker_cells(c, marker_cells(d, marker_id), x0 + off, y0 + off, cfg.module_mm)
     _crop_marks(c, x0, y0, cfg.tile_mm)
     where, up = face_description(face)
     lx = x0 - CROP_GAP_MM - CROP_LEN_MM - 3.0

@@ -93,3 +93,14 @@ def look_at(eye: np.ndarray, target: np.ndarray, *, roll_rad: float = 0.0) -> np
     T[:3, :3] = R
     T[:3, 3] = -R @ eye
     return T
+
+
+def rigid_fit(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(4,4) T minimising |T A - B| over matched (n,3) points (Kabsch, no scale)."""
+    ca, cb = A.mean(axis=0), B.mean(axis=0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, cb - R @ ca
+    return T

@@ -1,0 +1,163 @@
+"""Tracking benchmark: ``ram estimate`` against a plain OpenCV pipeline at five static stations.
+
+The as-built default target at five stations 1.15-1.91 m from the thesis's webcam, 30 frames each with
+fresh noise (like the thesis's P1-P5). Scored on the target's centroid against the truth: per-frame
+median error, every station's barycentre error, rotation, per-frame time on one core, and how well the
+reported sigma covers the true error. Estimated once with the true map, and once end to end with a map
+measured by ``ram map`` from the orbit video of bench_map.py. Baseline in the same run: OpenCV's ArUco
+detector with sub-pixel corners, SQPnP on all corners, then solvePnPRefineLM.
+
+    python bench/bench_estimate.py [--json out.json]
+"""
+
+from __future__ import annotations
+
+import os
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "outputs" / "bench"
+RAM = [sys.executable, "-m", "estimator.main"]
+
+
+def frames_of(video: Path):
+    import cv2
+
+    cap = cv2.VideoCapture(str(video))
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        yield cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
+
+
+def opencv_baseline(video, mm, cam):
+    import cv2
+
+    from ramdesign.dictionaries import resolve_dictionary
+
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(resolve_dictionary(mm.dictionary).cv_dictionary(), p)
+    out, times = [], []
+    for g in frames_of(video):
+        t = time.perf_counter()
+        c, ids, _ = det.detectMarkers(g)
+        T = None
+        if ids is not None:
+            obj = np.vstack([mm.corners_m[int(i)] for i in ids.ravel() if int(i) in mm.corners_m])
+            img = np.vstack([cc.reshape(4, 2) for cc, i in zip(c, ids.ravel()) if int(i) in mm.corners_m])
+            ok, rv, tv = cv2.solvePnP(obj, img, cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP)
+            rv, tv = cv2.solvePnPRefineLM(obj, img, cam.K, cam.dist, rv, tv)
+            T = np.eye(4)
+            T[:3, :3] = cv2.Rodrigues(rv)[0]
+            T[:3, 3] = tv.ravel()
+        times.append(time.perf_counter() - t)
+        out.append(T)
+    return out, times
+
+
+def ours(video, mm, cam):
+    from estimator.tracker import Tracker
+
+    tr = Tracker(mm, cam)
+    out, times, sig = [], [], []
+    for k, g in enumerate(frames_of(video)):
+        t = time.perf_counter()
+        res = tr.track(k, g)
+        times.append(time.perf_counter() - t)
+        out.append(res.pose.T_cam_map if res.pose else None)
+        sig.append(res.pose.sigma_pos_mm if res.pose else np.nan)
+    return out, times, sig
+
+
+def score(poses, truth_frames, c_map, c_true, R_fit, sig=None):
+    from ramdesign.transforms import r_from_R
+
+    err, rot, cover, by_station = [], [], [], {}
+    for T, f in zip(poses, truth_frames):
+        Tt = np.array(f["T_cam_ram"])
+        if T is None:
+            continue
+        e = np.linalg.norm((T[:3, :3] @ c_map + T[:3, 3]) - (Tt[:3, :3] @ c_true + Tt[:3, 3])) * 1000
+        err.append(e)
+        rot.append(np.degrees(np.linalg.norm(r_from_R(Tt[:3, :3].T @ T[:3, :3] @ R_fit.T))))
+        by_station.setdefault(f["station"], []).append((T[:3, :3] @ c_map + T[:3, 3]) - (Tt[:3, :3] @ c_true + Tt[:3, 3]))
+    bary = {s: float(np.linalg.norm(np.mean(v, axis=0)) * 1000) for s, v in by_station.items()}
+    out = {"frames_with_pose": len(err), "per_frame_median_mm": float(np.median(err)),
+           "per_frame_p95_mm": float(np.percentile(err, 95)), "station_barycentre_error_mm": bary,
+           "max_barycentre_error_mm": max(bary.values()), "rotation_median_deg": float(np.median(rot))}
+    if sig is not None:
+        s = np.array([x for x, T in zip(sig, poses) if T is not None])
+        out["coverage_2sigma"] = float(np.mean(np.array(err) < 2 * np.sqrt(3) * s))
+    return out
+
+
+def main():
+    import cv2
+
+    from mapper.camera import Camera
+    from ramdesign.config import DesignConfig
+    from ramdesign.design_cmd import design_summary
+    from ramdesign.markermap import MarkerMap
+    from ramdesign.transforms import rigid_fit
+
+    cv2.setNumThreads(1)
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    d = OUT / "design_default"
+    if not (d / "design.json").exists():
+        d.mkdir(parents=True, exist_ok=True)
+        cfg = DesignConfig().validate()
+        cfg.design_map().save(d / "design.yml")
+        (d / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    sim = OUT / "sim_stations5x30"
+    if not (sim / "truth.json").exists():
+        subprocess.run([*RAM, "simulate", "--design", str(d / "design.yml"), "--trajectory", "stations", "--frames",
+                        "150", "--seed", "3", "--out", str(sim), "--force", "--quiet"], check=True)
+    truth = json.loads((sim / "truth.json").read_text())
+    c_true = np.mean([np.array(c) for c in truth["markers"].values()], axis=(0, 1))
+    true_map = MarkerMap.load(sim / "truth_map.yml")
+    cam = Camera.load(sim / "camera.yml")
+    res = {}
+    maps = {"true_map": true_map}
+    orbit_map = OUT / "map_orbit450.yml"
+    if not orbit_map.exists():
+        raise SystemExit("run bench/bench_map.py first: it measures the map this benchmark tracks with")
+    maps["mapped_by_ram_map"] = MarkerMap.load(orbit_map)
+    for name, mm in maps.items():
+        A = mm.all_corners_m()
+        B = np.vstack([np.array(truth["markers"][str(i)]) for i in mm.ids])
+        R_fit = rigid_fit(A, B)[:3, :3]
+        c_map = A.mean(axis=0)
+        p_ours, t_ours, sig = ours(sim / "video.avi", mm, cam)
+        p_cv, t_cv = opencv_baseline(sim / "video.avi", mm, cam)
+        res[name] = {"ours": score(p_ours, truth["frames"], c_map, c_true, R_fit, sig)
+                     | {"median_ms_per_frame": float(np.median(t_ours) * 1000)},
+                     "baseline_opencv": score(p_cv, truth["frames"], c_map, c_true, R_fit)
+                     | {"median_ms_per_frame": float(np.median(t_cv) * 1000)}}
+    # the whole command, as a user runs it
+    t = time.perf_counter()
+    subprocess.run([*RAM, "estimate", str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera",
+                    str(sim / "camera.yml"), "--out", str(OUT / "poses_stations.csv"), "--force", "--quiet"], check=True)
+    res["command_s"] = time.perf_counter() - t
+    print(json.dumps(res, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

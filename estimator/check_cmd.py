@@ -1,0 +1,145 @@
+"""``ram check``: what a poses CSV says about accuracy and repeatability, per static station, with plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ramdesign.atomic import check_output_dir, staged_dir
+from ramdesign.errors import UserError
+from ramdesign.transforms import R_from_quat
+
+from .accuracy import find_stations, station_stats
+from .estimate_cmd import COLUMNS
+
+
+def read_poses(path: Path):
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path} not found: give the CSV that ram estimate wrote")
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or any(c not in rows[0] for c in COLUMNS):
+        raise UserError(f"{path}: not a ram estimate CSV (columns {', '.join(COLUMNS)})")
+    frames = np.array([int(r["frame"]) for r in rows])
+    valid = np.array([r["tx_m"] != "" for r in rows])
+    t = np.zeros((len(rows), 3))
+    R = np.tile(np.eye(3), (len(rows), 1, 1))
+    for k, r in enumerate(rows):
+        if valid[k]:
+            t[k] = [float(r["tx_m"]), float(r["ty_m"]), float(r["tz_m"])]
+            R[k] = R_from_quat([float(r["qw"]), float(r["qx"]), float(r["qy"]), float(r["qz"])])
+    n_markers = np.array([int(r["n_markers"]) for r in rows])
+    return frames, valid, t, R, n_markers, rows
+
+
+def read_stations_file(path: Path) -> list[tuple[int, int]]:
+    out = []
+    for line in Path(path).read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if not line:
+            continue
+        try:
+            a, b = (int(v) for v in line.replace(",", " ").split()[:2])
+        except ValueError:
+            raise UserError(f"{path}: each line must be 'first_frame,last_frame', got {line!r}") from None
+        out.append((a, b))
+    if not out:
+        raise UserError(f"{path}: no stations listed")
+    return out
+
+
+def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto", report: Path | None = None,
+              force: bool = False, quiet: bool = False) -> dict:
+    frames, valid, t, R, n_markers, rows = read_poses(poses)
+    truth_T = None
+    if truth is not None:
+        tj = json.loads(Path(truth).read_text())
+        truth_T = {int(f["frame"]): np.array(f["T_cam_ram"]) for f in tj.get("frames", [])}
+        if not truth_T:
+            raise UserError(f"{truth}: no frames with T_cam_ram: give the truth.json of ram simulate")
+    if report is not None:
+        check_output_dir(Path(report), force=force, flag="--report ")
+    if stations == "auto":
+        runs = find_stations(t, valid)
+    else:
+        idx = {f: k for k, f in enumerate(frames)}
+        runs = [np.array([idx[f] for f in range(a, b + 1) if f in idx and valid[idx[f]]])
+                for a, b in read_stations_file(Path(stations))]
+        runs = [r for r in runs if len(r)]
+    if not runs:
+        raise UserError(f"{poses}: no static station found (runs of 5 or more frames that move under 5 mm)")
+    out = {"poses": str(poses), "frames": len(frames), "frames_with_pose": int(valid.sum()),
+           "markers_per_frame": {"mean": float(n_markers[valid].mean()) if valid.any() else 0.0,
+                                 "min": int(n_markers[valid].min()) if valid.any() else 0,
+                                 "max": int(n_markers[valid].max()) if valid.any() else 0},
+           "stations": []}
+    for s, run in enumerate(runs):
+        kw = {}
+        if truth_T is not None:
+            tt = np.array([truth_T[int(frames[k])] for k in run if int(frames[k]) in truth_T])
+            if len(tt):
+                kw = {"t_true": tt[:, :3, 3].mean(axis=0), "R_true": tt[0][:3, :3]}
+        st = station_stats(t[run], R[run], **kw)
+        st.update({"station": s + 1, "first_frame": int(frames[run[0]]), "last_frame": int(frames[run[-1]]),
+                   "distance_m": float(np.linalg.norm(t[run].mean(axis=0)))})
+        out["stations"].append(st)
+    side = Path(poses).with_suffix(".json")
+    if side.is_file():
+        out["markers"] = json.loads(side.read_text()).get("markers")
+    if not quiet:
+        print(_table(out), file=sys.stderr)
+    if report is not None:
+        with staged_dir(Path(report)) as tmp:
+            (tmp / "check.json").write_text(json.dumps(out, indent=2) + "\n")
+            _plots(tmp, out, t, runs)
+    return out
+
+
+def _table(out: dict) -> str:
+    lines = ["station  frames  dist_m   RP_mm    l_bar_mm  RP_rot_deg(max)" +
+             ("   AP_mm   AP_rot_deg  median_err_mm" if "accuracy" in out["stations"][0] else "")]
+    for s in out["stations"]:
+        rp = s["repeatability"]
+        line = (f"P{s['station']:<7} {s['frames']:<7} {s['distance_m']:<8.3f} {rp['RP_mm']:<8.4f} {rp['l_bar_mm']:<9.4f} "
+                f"{max(rp['RP_rot_deg']):<15.5f}")
+        if "accuracy" in s:
+            a = s["accuracy"]
+            line += f"  {a['AP_mm']:<7.4f} {a.get('AP_rot_deg', float('nan')):<11.5f} {a['per_frame_median_mm']:.4f}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def _plots(folder: Path, out: dict, t: np.ndarray, runs: list[np.ndarray]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_pdf import PdfPages
+
+    n = len(runs)
+    fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 6.2), squeeze=False)
+    for j, (run, st) in enumerate(zip(runs, out["stations"])):
+        d = (t[run] - t[run].mean(axis=0)) * 1000.0
+        for row, (a, b, la, lb) in enumerate(((0, 1, "x", "y"), (0, 2, "x", "z"))):
+            ax = axes[row, j]
+            ax.scatter(d[:, a], d[:, b], s=6)
+            ax.add_patch(plt.Circle((0, 0), st["repeatability"]["RP_mm"], fill=False, color="tab:red"))
+            if "accuracy" in st:
+                pa = st["accuracy"]["PA_xyz_mm"]
+                ax.plot([0, -pa[a]], [0, -pa[b]], color="tab:green")
+            ax.set_aspect("equal")
+            ax.set_xlabel(f"{la} - mean, mm")
+            ax.set_ylabel(f"{lb} - mean, mm")
+            if row == 0:
+                ax.set_title(f"P{st['station']}: RP {st['repeatability']['RP_mm']:.3f} mm", fontsize=9)
+    fig.suptitle("positions about each station's barycentre (red: RP circle, green: to the truth)", fontsize=9)
+    fig.tight_layout()
+    with PdfPages(folder / "check.pdf") as pdf:
+        fig.savefig(folder / "stations.png", dpi=110)
+        pdf.savefig(fig)
+    plt.close(fig)

@@ -1,0 +1,91 @@
+"""``ram estimate``, ``ram check``, ``ram handeye``, ``ram export`` arguments (parsing imports nothing heavy)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _xyz(text: str) -> tuple[float, float, float]:
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,z in meters, got {text!r}") from None
+    if len(v) != 3:
+        raise argparse.ArgumentTypeError(f"expected x,y,z in meters, got {text!r}")
+    return v
+
+
+def register(sub) -> None:
+    p = sub.add_parser("estimate", help="track the mapped target: its pose in every frame, as CSV",
+                       description="Pose of the mapped target per frame: T_cam_map as (t, q), with reprojection "
+                                   "RMS and 1-sigma uncertainty; with --handeye also the TCP in the robot base.")
+    p.add_argument("input", help="video, image folder, glob, or a live camera (index or /dev/videoN)")
+    p.add_argument("--map", type=Path, required=True, help="marker map (ours, ArUco's or MarkerMapper's)")
+    p.add_argument("--camera", type=Path, required=True)
+    p.add_argument("--out", required=True, help="CSV file, or - to stream rows to stdout")
+    p.add_argument("--handeye", type=Path, help="handeye.yml from ram handeye: adds the TCP pose in the base frame")
+    p.add_argument("--tcp-offset", type=_xyz, help="TCP in the flange frame, x,y,z meters (default 0,0,0)")
+    p.add_argument("--no-refine", action="store_true", help="OpenCV's corners instead of the edge-fit refinement")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run_estimate)
+
+    p = sub.add_parser("check", help="accuracy and repeatability per static station (thesis and ISO 9283)",
+                       description="Stations (auto-detected or listed), barycentres, ISO 9283 AP and RP, the "
+                                   "thesis's accuracy and repeatability; against --truth when given.")
+    p.add_argument("poses", type=Path)
+    p.add_argument("--truth", type=Path, help="truth.json from ram simulate")
+    p.add_argument("--stations", default="auto", help="auto, or a file of 'first_frame,last_frame' lines")
+    p.add_argument("--report", type=Path)
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run_check)
+
+    p = sub.add_parser("handeye", help="camera in the robot base and target on the flange",
+                       description="Solve T_base_cam and T_flange_ram from ram estimate poses and robot.csv "
+                                   "(frame + joint angles in degrees, or the UR TCP pose x,y,z m + rx,ry,rz rad).")
+    p.add_argument("--poses", type=Path, required=True)
+    p.add_argument("--robot", type=Path, required=True)
+    p.add_argument("--model", default="ur5", choices=["ur5", "ur5e"])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run_handeye)
+
+    p = sub.add_parser("export", help="a marker map for ArUco, OpenCV, JSON or CSV")
+    p.add_argument("map", type=Path)
+    p.add_argument("--format", required=True, choices=["aruco", "opencv", "json", "csv"])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--force", action="store_true")
+    p.set_defaults(run=run_export)
+
+
+def run_estimate(args) -> int:
+    from .estimate_cmd import run_estimate as work
+
+    work(args.input, args.map, args.camera, args.out, force=args.force, quiet=args.quiet, handeye=args.handeye,
+         tcp_offset_m=args.tcp_offset, refine=not args.no_refine)
+    return 0
+
+
+def run_check(args) -> int:
+    from .check_cmd import run_check as work
+
+    work(args.poses, truth=args.truth, stations=args.stations, report=args.report, force=args.force,
+         quiet=args.quiet)
+    return 0
+
+
+def run_handeye(args) -> int:
+    from .handeye_cmd import run_handeye as work
+
+    work(args.poses, args.robot, args.out, model=args.model, force=args.force, quiet=args.quiet)
+    return 0
+
+
+def run_export(args) -> int:
+    from .export import run_export as work
+
+    work(args.map, args.format, args.out, force=args.force)
+    return 0

@@ -1,0 +1,177 @@
+"""Tracking, station checks and exports on a simulated stations video with exact truth."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from estimator.pnp import estimate_pose
+from mapper.camera import Camera
+from ramdesign.markermap import MarkerMap
+from ramdesign.transforms import r_from_R, transform_points
+
+RAM = [sys.executable, "-m", "estimator.main"]
+
+
+@pytest.fixture(scope="module")
+def stations(tmp_path_factory):
+    from ramdesign.config import DesignConfig
+    from ramdesign.design_cmd import design_summary
+
+    root = tmp_path_factory.mktemp("stations")
+    cfg = DesignConfig().validate()
+    cfg.design_map().save(root / "design.yml")
+    (root / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    res = subprocess.run([*RAM, "simulate", "--design", str(root / "design.yml"), "--trajectory", "stations",
+                          "--stations", "3", "--frames", "24", "--seed", "2", "--out", str(root / "sim"), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    sim = root / "sim"
+    res = subprocess.run([*RAM, "estimate", str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera",
+                          str(sim / "camera.yml"), "--out", str(root / "poses.csv"), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    return root
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_poses_csv_columns_and_accuracy(stations):
+    rows = _rows(stations / "poses.csv")
+    assert list(rows[0]) == ["frame", "time_s", "n_markers", "marker_ids", "reproj_rms_px", "tx_m", "ty_m", "tz_m",
+                             "qw", "qx", "qy", "qz", "sigma_pos_mm", "sigma_rot_deg"]
+    truth = json.loads((stations / "sim" / "truth.json").read_text())["frames"]
+    from ramdesign.transforms import R_from_quat
+
+    pos_err, rot_err, cover = [], [], []
+    for r, f in zip(rows, truth):
+        T = np.array(f["T_cam_ram"])
+        t = np.array([float(r["tx_m"]), float(r["ty_m"]), float(r["tz_m"])])
+        R = R_from_quat([float(r[k]) for k in ("qw", "qx", "qy", "qz")])
+        e = np.linalg.norm(t - T[:3, 3]) * 1000
+        pos_err.append(e)
+        rot_err.append(np.degrees(np.linalg.norm(r_from_R(T[:3, :3].T @ R))))
+        cover.append(e < 3 * np.sqrt(3) * float(r["sigma_pos_mm"]))
+        assert int(r["n_markers"]) >= 3
+    assert np.median(pos_err) < 0.3, np.median(pos_err)
+    assert np.median(rot_err) < 0.02, np.median(rot_err)
+    assert np.mean(cover) > 0.7
+
+
+def test_check_reports_stations_against_truth(stations, tmp_path):
+    res = subprocess.run([*RAM, "check", str(stations / "poses.csv"), "--truth", str(stations / "sim" / "truth.json"),
+                          "--report", str(tmp_path / "rep")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads((tmp_path / "rep" / "check.json").read_text())
+    assert len(out["stations"]) == 3
+    for s in out["stations"]:
+        assert s["frames"] == 8
+        assert s["accuracy"]["AP_mm"] < 0.15
+        assert s["repeatability"]["RP_mm"] >= s["repeatability"]["l_bar_mm"]
+    assert (tmp_path / "rep" / "stations.png").stat().st_size > 0
+    assert "P1" in res.stderr and "AP_mm" in res.stderr
+
+
+def test_iso9283_repeatability_formula():
+    from estimator.accuracy import station_stats
+
+    rng = np.random.default_rng(4)
+    t = rng.normal(0, 1e-4, (200, 3)) + [0.1, 0.2, 1.0]
+    R = np.tile(np.eye(3), (200, 1, 1))
+    s = station_stats(t, R, t_true=np.array([0.1, 0.2, 1.0]), R_true=np.eye(3))
+    l = np.linalg.norm(t - t.mean(0), axis=1) * 1000
+    assert s["repeatability"]["RP_mm"] == pytest.approx(l.mean() + 3 * l.std(ddof=1))
+    assert s["accuracy"]["AP_mm"] == pytest.approx(np.linalg.norm(t.mean(0) - [0.1, 0.2, 1.0]) * 1000)
+
+
+def test_blinking_marker_is_rejected(stations):
+    sim = stations / "sim"
+    mm = MarkerMap.load(sim / "truth_map.yml")
+    cam = Camera.load(sim / "camera.yml")
+    f = json.loads((sim / "truth.json").read_text())["frames"][0]
+    T = np.array(f["T_cam_ram"])
+    ids = np.array(sorted(int(i) for i in f["corners_px"]))
+    corners = np.array([f["corners_px"][str(i)] for i in ids])
+    corners[0] += 6.0                                   # one marker misplaced by 6 px
+    est = estimate_pose(ids, corners, mm.corners_m, cam)
+    assert int(ids[0]) in est.rejected_ids
+    assert np.linalg.norm(est.T_cam_map[:3, 3] - T[:3, 3]) < 1e-4
+
+
+def test_stream_to_stdout_and_frames_without_a_pose(stations, tmp_path):
+    import cv2
+
+    sim = stations / "sim"
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    cap = cv2.VideoCapture(str(sim / "video.avi"))
+    ok, fr = cap.read()
+    cv2.imwrite(str(folder / "f1.png"), fr)
+    cv2.imwrite(str(folder / "f2.png"), np.full_like(fr, 90))     # nothing to see
+    res = subprocess.run([*RAM, "estimate", str(folder), "--map", str(sim / "truth_map.yml"), "--camera",
+                          str(sim / "camera.yml"), "--out", "-"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.strip().splitlines()
+    assert len(lines) == 3
+    assert lines[1].split(",")[5] != "" and lines[2].split(",")[5] == ""
+
+
+@pytest.mark.parametrize("fmt", ["aruco", "opencv", "json", "csv"])
+def test_export_formats(stations, tmp_path, fmt):
+    import cv2
+
+    sim = stations / "sim"
+    out = tmp_path / f"map.{fmt}"
+    res = subprocess.run([*RAM, "export", str(sim / "truth_map.yml"), "--format", fmt, "--out", str(out)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    mm = MarkerMap.load(sim / "truth_map.yml")
+    if fmt == "aruco":
+        back = MarkerMap.load(out)
+        assert back.ids == mm.ids
+    elif fmt == "json":
+        assert len(json.loads(out.read_text())["markers"]) == 13
+    elif fmt == "csv":
+        assert len(out.read_text().strip().splitlines()) == 1 + 13 * 4
+    else:
+        # the documented two-line loader, then OpenCV's own board pose
+        fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
+        board = cv2.aruco.Board(fs.getNode("obj_points").mat().reshape(-1, 4, 3),
+                                cv2.aruco.getPredefinedDictionary(int(fs.getNode("dictionary_id").real())),
+                                fs.getNode("ids").mat().ravel())
+        f = json.loads((sim / "truth.json").read_text())["frames"][0]
+        ids = np.array(sorted(int(i) for i in f["corners_px"]))
+        corners = [np.array(f["corners_px"][str(i)], np.float32).reshape(1, 4, 2) for i in ids]
+        obj, img = board.matchImagePoints(corners, ids.reshape(-1, 1))
+        cam = Camera.load(sim / "camera.yml")
+        ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, cam.dist)
+        assert ok and np.linalg.norm(tvec.ravel() - np.array(f["T_cam_ram"])[:3, 3]) < 1e-3
+
+
+def test_bad_input(stations, tmp_path):
+    sim = stations / "sim"
+    empty = tmp_path / "empty.yml"
+    empty.write_text("%YAML:1.0\n---\naruco_bc_dict: ARUCO_MIP_36h12\naruco_bc_nmarkers: 0\naruco_bc_mInfoType: 1\n"
+                     "aruco_bc_markers: []\n")
+    pix = tmp_path / "pix.yml"
+    pix.write_text((sim / "truth_map.yml").read_text().replace("aruco_bc_mInfoType: 1", "aruco_bc_mInfoType: 0"))
+    unknown = tmp_path / "unknown.yml"
+    unknown.write_text((sim / "truth_map.yml").read_text().replace("ARUCO_MIP_36h12", "FANCY_DICT"))
+    cases = [([str(sim / "video.avi"), "--map", str(empty)], "no markers"),
+             ([str(sim / "video.avi"), "--map", str(pix)], "meters"),
+             ([str(sim / "video.avi"), "--map", str(unknown)], "FANCY_DICT"),
+             ([str(tmp_path / "none.avi"), "--map", str(sim / "truth_map.yml")], "not found")]
+    for args, needle in cases:
+        out = tmp_path / "p.csv"
+        res = subprocess.run([*RAM, "estimate", *args, "--camera", str(sim / "camera.yml"), "--out", str(out)],
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr, res.stderr
+        assert not out.exists()
+    res = subprocess.run([*RAM, "check", str(sim / "camera.yml")], capture_output=True, text=True)
+    assert res.returncode == 2 and "not a ram estimate CSV" in res.stderr

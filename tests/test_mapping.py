@@ -1,0 +1,234 @@
+"""The mapper end to end: synthetic video with exact truth, real detections (TagSLAM), bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapper.camera import Camera, thesis_webcam
+from mapper.detect import FrameDetections
+from ramdesign.transforms import rigid_fit
+from mapper.mapping import MapperConfig, build_map
+from ramdesign.errors import UserError
+from ramdesign.geometry import marker_corners_local
+from ramdesign.markermap import MarkerMap
+from ramdesign.transforms import R_from_quat
+
+RAM = [sys.executable, "-m", "estimator.main"]
+DATA = Path(__file__).parent / "data"
+
+
+def _align_rms_mm(mm: MarkerMap, truth: dict[int, np.ndarray]):
+    ids = [i for i in mm.ids if i in truth]
+    A = np.vstack([mm.corners_m[i] for i in ids])
+    B = np.vstack([truth[i] for i in ids])
+    T = rigid_fit(A, B)
+    E = A @ T[:3, :3].T + T[:3, 3] - B
+    scale = np.sum(np.linalg.norm(A - A.mean(0), axis=1)) / np.sum(np.linalg.norm(B - B.mean(0), axis=1)) - 1
+    return float(np.sqrt(np.mean(np.sum(E ** 2, axis=1))) * 1000), float(scale * 1e6), E
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    """A short as-built orbit video (80 frames, thesis webcam) and its truth, made with `ram simulate`."""
+    from ramdesign.config import DesignConfig
+    from ramdesign.design_cmd import design_summary
+
+    root = tmp_path_factory.mktemp("mapsim")
+    cfg = DesignConfig().validate()
+    cfg.design_map().save(root / "design.yml")
+    (root / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    res = subprocess.run([*RAM, "simulate", "--design", str(root / "design.yml"), "--frames", "80", "--seed", "7",
+                          "--out", str(root / "sim"), "--quiet"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    return root
+
+
+def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
+    out = tmp_path / "map.yml"
+    sim = simulated / "sim"
+    res = subprocess.run([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"),
+                          "--design", str(simulated / "design.yml"), "--report", str(tmp_path / "report"),
+                          "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "detecting" in res.stderr and "iteration" in res.stderr          # progress is shown
+    mm = MarkerMap.load(out)
+    truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
+    assert mm.ids == sorted(truth)
+    rms_mm, scale_ppm, E = _align_rms_mm(mm, truth)
+    assert rms_mm < 0.03, rms_mm
+    assert abs(scale_ppm) < 150, scale_ppm
+    # --design: the map is already in the RAM frame, so it matches the truth without any alignment
+    direct = np.vstack([mm.corners_m[i] - truth[i] for i in mm.ids])
+    assert np.sqrt(np.mean(np.sum(direct ** 2, axis=1))) * 1000 < 0.5
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["frames_used"] > 40 and side["frame"].startswith("RAM")
+    for k, m in side["markers"].items():
+        assert m["observations"] > 0 and m["corner_sigma_mm"] > 0
+        assert 0.3 < m["as_built_deviation"]["offset_mm"] + 0.5 and m["as_built_deviation"]["rotation_deg"] < 5
+    # reported 2-sigma (Mahalanobis, 3D) covers most true corner errors
+    d2 = []
+    for k, i in enumerate(mm.ids):
+        cov = np.array(side["markers"][str(i)]["corner_covariance_mm2"])
+        for c in range(4):
+            e = E[4 * k + c] * 1000
+            d2.append(e @ np.linalg.pinv(cov[c]) @ e)
+    assert np.mean(np.array(d2) < 8.02) > 0.7
+    for name in ("map3d.png", "residuals.png", "covisibility.png", "report.pdf"):
+        assert (tmp_path / "report" / name).stat().st_size > 0
+    # readable by plain OpenCV FileStorage, as the ArUco library reads it
+    import cv2
+
+    fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("aruco_bc_markers").size() == 13
+
+
+def test_refined_corners_beat_opencv_on_the_same_pipeline(simulated):
+    from mapper.detect import detect_all
+    from mapper.frames import open_frames
+    from ramdesign.dictionaries import resolve_dictionary
+
+    sim = simulated / "sim"
+    cam = Camera.load(sim / "camera.yml")
+    truth = json.loads((sim / "truth.json").read_text())
+    dets = detect_all(open_frames(sim / "video.avi"), cam, resolve_dictionary("ARUCO_MIP_36h12"), progress=False)
+    errs, errs_cv, per = [], [], []
+    for d, f in zip(dets, truth["frames"]):
+        for i, mid in enumerate(d.ids):
+            t = f["corners_px"].get(str(mid))
+            if t is None or not d.refined[i]:
+                continue
+            t = np.array(t)
+            errs.append(d.corners[i] - t)
+            errs_cv.append(d.corners_cv[i] - t)
+            per.append(np.sum(np.linalg.norm(d.corners[i] - np.roll(d.corners[i], -1, 0), axis=1))
+                       / np.sum(np.linalg.norm(t - np.roll(t, -1, 0), axis=1)) - 1)
+    e = np.concatenate(errs)
+    e_cv = np.concatenate(errs_cv)
+    rms = np.sqrt(np.mean(np.sum(e ** 2, axis=1)))
+    assert len(errs) > 200
+    assert rms < 0.05, rms
+    assert abs(np.mean(per)) < 100e-6, np.mean(per)            # no scale bias
+    assert rms < 0.2 * np.sqrt(np.mean(np.sum(e_cv ** 2, axis=1)))
+    cfg = MapperConfig(marker_m=0.088)
+    ours = build_map(dets, cam, cfg).marker_map("ARUCO_MIP_36h12", 0.088)
+    base = build_map(dets, cam, MapperConfig(marker_m=0.088, use_refined_corners=False)).marker_map("x", 0.088)
+    t = {int(k): np.array(v) for k, v in truth["markers"].items()}
+    assert _align_rms_mm(ours, t)[0] < 0.2 * _align_rms_mm(base, t)[0]
+
+
+def test_real_tagslam_detections_agree_with_the_reference():
+    """Real recorded AprilTag detections (TagSLAM test 16): our map matches TagSLAM's tag poses."""
+    d = json.loads((DATA / "tagslam_test_16" / "decoded_test_16.json").read_text())
+    K = np.array([[1506.9, 0, 641.176], [0, 1506.28, 524.495], [0, 0, 1]])
+    cam = Camera(1280, 1024, K, np.array([-0.233024, 0.217972, 0.000104351, -9.65731e-05, -0.0913426]))
+    dets = []
+    for k, fr in enumerate(d["detections"]):
+        ids = np.array([t["id"] for t in fr["tags"]])
+        # TagSLAM's corner order is (-s,-s), (s,-s), (s,s), (-s,s): reversed, it is TL TR BR BL
+        c = np.array([np.array(t["corners"])[[3, 2, 1, 0]] for t in fr["tags"]])
+        dets.append(FrameDetections(k, ids, c, c, np.ones(len(ids), bool)))
+    res = build_map(dets, cam, MapperConfig(marker_m=0.16, dedupe_px=0.0))
+    mm = res.marker_map("TAG36h11", 0.16)
+    ref = {}
+    for i in range(5):
+        tf = d["reference_tf_last"][f"lab->tag_{i}"]
+        q = tf["q_xyzw"]
+        R = R_from_quat([q[3], q[0], q[1], q[2]])
+        ref[i] = marker_corners_local(0.16) @ R.T + np.array(tf["t"])
+    rms_mm, scale_ppm, _ = _align_rms_mm(mm, ref)
+    assert rms_mm < 0.05, rms_mm
+    assert res.sigma_px < 0.2 and not res.rejected
+
+
+def test_disconnected_graph_names_the_pieces():
+    cam = thesis_webcam()
+    from mapper.simulate import SimConfig, Simulator
+    from mapper.target import TargetModel
+    from ramdesign.config import DesignConfig
+
+    cfg = DesignConfig().validate()
+    sim = Simulator(TargetModel.from_map(cfg, cfg.design_map()), cam, SimConfig(frames=10))
+    dets = []
+    for k in range(10):
+        _, truth = sim.frame(k)
+        ids = np.array(sorted(int(i) for i in truth["corners_px"]))
+        c = np.array([truth["corners_px"][str(i)] for i in ids])
+        # pretend two groups are never seen together: keep only {0,1} in even frames, {5,6,...} in odd
+        keep = np.isin(ids, [0, 1, 2, 3, 4]) if k % 2 == 0 else ~np.isin(ids, [0, 1, 2, 3, 4])
+        dets.append(FrameDetections(k, ids[keep], c[keep], c[keep], np.ones(keep.sum(), bool)))
+    with pytest.raises(UserError, match=r"separate groups.*\|"):
+        build_map(dets, cam, MapperConfig(marker_m=0.088))
+
+
+def test_no_frame_with_two_markers_is_an_error():
+    cam = thesis_webcam()
+    c = marker_corners_local(1.0)[:, :2] * 50 + 300
+    dets = [FrameDetections(k, np.array([3]), c[None], c[None], np.array([True])) for k in range(5)]
+    with pytest.raises(UserError, match="two markers"):
+        build_map(dets, cam, MapperConfig(marker_m=0.088))
+
+
+def _run_map(*args):
+    return subprocess.run([*RAM, "map", *map(str, args)], capture_output=True, text=True, timeout=300)
+
+
+def test_bad_input(simulated, tmp_path):
+    sim = simulated / "sim"
+    out = tmp_path / "map.yml"
+    cases = [
+        ([tmp_path / "missing.avi", "--camera", sim / "camera.yml", "--marker-mm", 88], "not found"),
+        ([simulated / "design.json", "--camera", sim / "camera.yml", "--marker-mm", 88], "not a readable video"),
+        ([sim / "video.avi", "--camera", sim / "camera.yml", "--marker-mm", 0], "positive"),
+        ([sim / "video.avi", "--camera", sim / "camera.yml", "--marker-mm", 88, "--dictionary", "NOPE"],
+         "unknown dictionary"),
+        ([sim / "video.avi", "--camera", sim / "camera.yml"], "--marker-mm is required"),
+    ]
+    small = tmp_path / "small.yml"
+    thesis_webcam().scaled(0.5).save(small)
+    cases.append(([sim / "video.avi", "--camera", small, "--marker-mm", 88], "1280x720"))
+    nan_cam = tmp_path / "nan.yml"
+    import cv2
+
+    fs = cv2.FileStorage(str(nan_cam), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 1280)
+    fs.write("image_height", 720)
+    fs.write("camera_matrix", np.array([[np.nan, 0, 640], [0, 1000, 360], [0, 0, 1.0]]))
+    fs.write("distortion_coefficients", np.zeros((1, 5)))
+    fs.release()
+    cases.append(([sim / "video.avi", "--camera", nan_cam, "--marker-mm", 88], "NaN"))
+    trunc = tmp_path / "trunc.avi"
+    trunc.write_bytes((sim / "video.avi").read_bytes()[:2000])
+    cases.append(([trunc, "--camera", sim / "camera.yml", "--marker-mm", 88], "not a readable video"))
+    blank = tmp_path / "blank"
+    blank.mkdir()
+    import cv2
+
+    for k in range(3):
+        cv2.imwrite(str(blank / f"f{k}.png"), np.full((720, 1280), 128, np.uint8))
+    cases.append(([blank, "--camera", sim / "camera.yml", "--marker-mm", 88], "two markers"))
+    for args, needle in cases:
+        res = _run_map(*args, "--out", out)
+        assert res.returncode == 2, (args, res.stderr)
+        last = res.stderr.strip().splitlines()[-1]
+        assert needle in last and "Traceback" not in res.stderr, (needle, res.stderr)
+        assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_interrupted_map_leaves_nothing(simulated, tmp_path):
+    import signal
+    import time
+
+    sim = simulated / "sim"
+    out = tmp_path / "map.yml"
+    proc = subprocess.Popen([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"),
+                             "--marker-mm", "88", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    time.sleep(2.5)          # imports and the ray map take about 2 s: it is detecting now
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert not out.exists() and "Traceback" not in err and "interrupted" in err
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
