@@ -21,7 +21,7 @@ debs:
 	fi
 
 demo: $(STAMP)
-	$(VENV)/bin/ram design --out outputs/demo --force
+	$(VENV)/bin/ram demo --out outputs/demo --force
 
 test: $(STAMP) debs
 	$(PY) -m pytest -q -n 2 --dist loadfile

@@ -127,7 +127,7 @@ def main():
     sim = OUT / "sim_stations5x30"
     if not (sim / "truth.json").exists():
         subprocess.run([*RAM, "simulate", "--design", str(d / "design.yml"), "--trajectory", "stations", "--frames",
-                        "150", "--seed", "3", "--out", str(sim), "--force", "--quiet"], check=True)
+                        "150", "--seed", "3", "--target-seed", "0", "--out", str(sim), "--force", "--quiet"], check=True)
     truth = json.loads((sim / "truth.json").read_text())
     c_true = np.mean([np.array(c) for c in truth["markers"].values()], axis=(0, 1))
     true_map = MarkerMap.load(sim / "truth_map.yml")
@@ -149,6 +149,7 @@ def main():
                      | {"median_ms_per_frame": float(np.median(t_ours) * 1000)},
                      "baseline_opencv": score(p_cv, truth["frames"], c_map, c_true, R_fit)
                      | {"median_ms_per_frame": float(np.median(t_cv) * 1000)}}
+    # (sim_orbit450 is seed 0: the same fabricated target as these stations, --target-seed 0)
     # the whole command, as a user runs it
     t = time.perf_counter()
     subprocess.run([*RAM, "estimate", str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera",

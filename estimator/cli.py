@@ -53,12 +53,28 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run_handeye)
 
+    p = sub.add_parser("demo", help="the whole workflow on the default target, without hardware",
+                       description="Design, simulate, map, estimate and check the default target against a plain "
+                                   "OpenCV pipeline; a table on stdout and a report in --out.")
+    p.add_argument("--out", type=Path, default=Path("outputs/demo"))
+    p.add_argument("--orbit-frames", type=int, default=150)
+    p.add_argument("--station-frames", type=int, default=20)
+    p.add_argument("--force", action="store_true")
+    p.set_defaults(run=run_demo)
+
     p = sub.add_parser("export", help="a marker map for ArUco, OpenCV, JSON or CSV")
     p.add_argument("map", type=Path)
     p.add_argument("--format", required=True, choices=["aruco", "opencv", "json", "csv"])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--force", action="store_true")
     p.set_defaults(run=run_export)
+
+
+def run_demo(args) -> int:
+    from .demo_cmd import run_demo as work
+
+    work(args.out, force=args.force, orbit_frames=args.orbit_frames, station_frames=args.station_frames)
+    return 0
 
 
 def run_estimate(args) -> int:

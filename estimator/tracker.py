@@ -60,6 +60,7 @@ class Tracker:
 
     def detect(self, gray: np.ndarray):
         roi = self._roi()
+        found = (np.zeros(0, int), np.zeros((0, 4, 2)))
         for attempt in ((roi,) if roi is None else (roi, None)):
             if attempt is None:
                 c, ids, _ = self.det.detectMarkers(gray)
@@ -72,21 +73,28 @@ class Tracker:
                 ids = ids.ravel().astype(int)
                 corners = np.array([x.reshape(4, 2) for x in c], float) + off
                 keep = np.array([int(i) in self.map.corners_m for i in ids])
-                if keep.any():
-                    return ids[keep], corners[keep]
-        return np.zeros(0, int), np.zeros((0, 4, 2))
+                if keep.sum() > len(found[0]):
+                    found = (ids[keep], corners[keep])
+                # enough markers near the prediction: no need to search the whole frame (the target has not
+                # jumped, or the crop would have cut it)
+                if len(found[0]) >= 3:
+                    break
+        return found
 
     def track(self, k: int, gray: np.ndarray) -> FrameResult:
         ids, corners = self.detect(gray)
         if len(ids) and self.refiner is not None:
             refined, ok = self.refiner.refine(gray, ids, corners)
-            if ok.sum() >= 2:
+            if ok.sum() >= 3:
                 # OpenCV's own corners are off by tenths of a pixel: they would only pull the pose away
                 ids, corners = ids[ok], refined[ok]
             else:
                 corners = np.where(ok[:, None, None], refined, corners)
         pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, self.prev) if len(ids) else None
-        if pose is not None and pose.rms_px > 5.0 and self.prev is not None:
-            pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, None)   # lost: start afresh
+        if pose is not None and pose.rms_px > 1.0 and self.prev is not None:
+            # the target moved away from the last pose: start afresh and keep the better solution
+            fresh = estimate_pose(ids, corners, self.map.corners_m, self.camera, None)
+            if fresh is not None and fresh.rms_px < pose.rms_px:
+                pose = fresh
         self.prev = pose.T_cam_map if pose is not None else None
         return FrameResult(k, ids, corners, pose)

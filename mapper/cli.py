@@ -98,6 +98,8 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, default=None, help="frames in all (default: orbit/handheld 450, stations 30 each)")
     p.add_argument("--stations", type=int, default=5, help="number of stations (default 5)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--target-seed", type=int,
+                   help="seed of the as-built target (default: --seed); equal values film the same target twice")
     p.add_argument("--as-built-mm", type=float, default=0.8, help="RMS sticker offset, mm (default 0.8)")
     p.add_argument("--as-built-deg", type=float, default=0.8,
                    help="RMS sticker turn, degrees; pocket tilt is half of it (default 0.8)")
@@ -148,7 +150,7 @@ def run_map(args) -> int:
 
     work(args.input, args.camera, args.marker_mm, args.dictionary, out=args.out, design=args.design,
          refine_intrinsics=args.refine_intrinsics, report=args.report, force=args.force, quiet=args.quiet,
-         workers=args.workers)
+         workers=args.workers, start_method="fork")   # a fresh command has run no OpenCV threads yet: fork is safe
     return 0
 
 
@@ -156,7 +158,8 @@ def run(args) -> int:
     from .simulate import SimConfig
     from .simulate_cmd import run_simulate
 
-    cfg = SimConfig(trajectory=args.trajectory, frames=args.frames, seed=args.seed, as_built_mm=args.as_built_mm,
+    cfg = SimConfig(trajectory=args.trajectory, frames=args.frames, seed=args.seed, target_seed=args.target_seed,
+                    as_built_mm=args.as_built_mm,
                     as_built_deg=args.as_built_deg, print_scale=args.print_scale, distance_m=args.distance_m,
                     n_stations=args.stations, noise_sigma_dn=args.noise, blur_px=tuple(args.blur_px),
                     exposure_fraction=args.motion_blur, occluder_prob=args.occluders, jpeg_quality=args.jpeg_quality)

@@ -33,7 +33,7 @@ OUT_MODULES = 0.5
 IN_WHITE_MODULES = 0.5
 IN_BLACK_MODULES = 0.5
 END_MODULES = 1.15      # leave out this much of each edge next to the corners
-MAX_PIXELS_PER_EDGE = 900
+MAX_PIXELS_PER_EDGE = 600
 MIN_MODULE_PX = 4.0      # below this, blur and pixels leave too little border to fit
 MAX_HALF_WIDTH_PX = 1e9   # no cap: a window recentred on a biased first guess would not be symmetric
 
@@ -175,7 +175,7 @@ def _intersections(lines: np.ndarray) -> np.ndarray:
         return np.linalg.solve(A, r[..., None])[..., 0]
 
 
-def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 6):
+def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
     """Batched LM over all edges: parameters per edge (theta, rho, a, b, log sigma).
 
     Pixels arrive grouped by edge (``band["e"]`` non-decreasing), so per-edge sums are one ``reduceat``.

@@ -37,7 +37,9 @@ def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
 
 def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, dictionary: str, *, out: Path,
             design: Path | None = None, refine_intrinsics: bool = False, report: Path | None = None,
-            force: bool = False, quiet: bool = False, workers: int | None = None) -> dict:
+            force: bool = False, quiet: bool = False, workers: int | None = None,
+            start_method: str = "forkserver") -> dict:
+    """See ``ram map --help``. start_method: "fork" only from a fresh process (see ``detect_all``)."""
     # --- everything that can be wrong with the input is found before any work ---------------------------
     d = resolve_dictionary(dictionary)
     camera = Camera.load(camera_path)
@@ -63,8 +65,8 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         check_output_dir(Path(report), force=force, flag="--report ")
     valid = set(design_map.ids) if design_map is not None else None
 
-    # a fresh command process has run none of OpenCV's threads yet, so its workers may simply fork
-    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, start_method="fork")
+    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet,
+                      start_method=start_method)
     if len(dets) == 0:
         raise UserError(f"{input_spec}: no frame could be read")
     if not quiet:

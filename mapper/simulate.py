@@ -33,6 +33,8 @@ class SimConfig:
     trajectory: str = "orbit"
     frames: int | None = None         # None: the trajectory's default (orbit/handheld 450, stations 30 each)
     seed: int = 0
+    target_seed: int | None = None    # seed of the as-built perturbation; None: ``seed``. The same value in
+                                      # two simulations films the same fabricated target twice
     as_built_mm: float = 0.8          # RMS sticker offset
     as_built_deg: float = 0.8         # RMS sticker turn; pocket tilt RMS is half of it
     print_scale: float = 1.0

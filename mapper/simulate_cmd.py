@@ -69,7 +69,8 @@ def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Pa
     model = TargetModel.from_design(Path(design))
     camera = Camera.load(camera_path) if camera_path is not None else thesis_webcam()
     check_output_dir(Path(out), force=force)
-    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(4)[3])
+    target_seed = cfg.seed if cfg.target_seed is None else cfg.target_seed
+    rng = np.random.default_rng(np.random.SeedSequence(target_seed).spawn(4)[3])
     built = model.as_built(rng, sticker_mm=cfg.as_built_mm, sticker_deg=cfg.as_built_deg, scale=cfg.print_scale)
     sim = Simulator(built, camera, cfg)       # raises UserError for a camera inside the body
     with staged_dir(Path(out)) as tmp:

@@ -53,7 +53,8 @@ def test_jacobians_match_finite_differences(rng, intr):
 
 def test_solve_recovers_a_perturbed_map(rng):
     P = _problem(rng, F=12, M=5)
-    P.uv = bundle.corner_residuals(P, jacobians=False) + P.uv * 0   # exact observations
+    P.uv = np.zeros_like(P.uv)
+    P.uv = bundle.corner_residuals(P, jacobians=False)            # exact observations: the projections
     truth = (P.R_m.copy(), P.t_m.copy())
     zf = rng.normal(0, 0.01, (len(P.R_f), 6))
     zm = rng.normal(0, 0.01, (len(P.R_m), 6))

@@ -1,0 +1,214 @@
+"""``ram demo``: the whole workflow on the embedded default, without hardware, against a plain OpenCV
+pipeline measured in the same run.
+
+design -> simulate an as-built copy and an orbit video -> map it -> compare the map with the truth ->
+simulate five stations -> estimate -> check -> a table and a one-page PDF report in --out.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ramdesign.atomic import check_output_dir, staged_dir
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _map_score(mm, truth_markers: dict) -> tuple[float, float]:
+    from ramdesign.transforms import rigid_fit
+
+    ids = [i for i in mm.ids if str(i) in truth_markers]
+    A = np.vstack([mm.corners_m[i] for i in ids])
+    B = np.vstack([np.array(truth_markers[str(i)]) for i in ids])
+    T = rigid_fit(A, B)
+    E = A @ T[:3, :3].T + T[:3, 3] - B
+    scale = np.sum(np.linalg.norm(A - A.mean(0), axis=1)) / np.sum(np.linalg.norm(B - B.mean(0), axis=1)) - 1
+    return float(np.sqrt(np.mean(np.sum(E ** 2, axis=1))) * 1000), float(scale * 1e6)
+
+
+def _stations(poses, truth, mm) -> dict:
+    from ramdesign.transforms import r_from_R, rigid_fit
+
+    A = mm.all_corners_m()
+    B = np.vstack([np.array(truth["markers"][str(i)]) for i in mm.ids])
+    R_fit = rigid_fit(A, B)[:3, :3]
+    c_map, c_true = A.mean(axis=0), B.mean(axis=0)
+    per, rot, by = [], [], {}
+    for T, f in zip(poses, truth["frames"]):
+        if T is None:
+            continue
+        Tt = np.array(f["T_cam_ram"])
+        d = (T[:3, :3] @ c_map + T[:3, 3]) - (Tt[:3, :3] @ c_true + Tt[:3, 3])
+        per.append(np.linalg.norm(d) * 1000)
+        rot.append(np.degrees(np.linalg.norm(r_from_R(Tt[:3, :3].T @ T[:3, :3] @ R_fit.T))))
+        by.setdefault(f["station"], []).append(d)
+    bary = [float(np.linalg.norm(np.mean(v, axis=0)) * 1000) for v in by.values()]
+    rp = []
+    for v in by.values():
+        v = np.array(v)
+        l = np.linalg.norm(v - v.mean(axis=0), axis=1) * 1000
+        rp.append(float(l.mean() + 3 * l.std(ddof=1)))
+    return {"median_mm": float(np.median(per)), "max_barycentre_mm": max(bary), "barycentres_mm": bary,
+            "RP_mm": rp, "rotation_median_deg": float(np.median(rot))}
+
+
+def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station_frames: int = 20) -> dict:
+    import cv2
+
+    from mapper.camera import thesis_webcam
+    from mapper.detect import detect_all
+    from mapper.frames import open_frames
+    from mapper.mapping import MapperConfig, build_map
+    from mapper.simulate import SimConfig
+    from mapper.simulate_cmd import run_simulate
+    from ramdesign.config import DesignConfig
+    from ramdesign.design_cmd import run_design
+    from ramdesign.dictionaries import resolve_dictionary
+
+    from .tracker import Tracker
+
+    out = Path(out)
+    check_output_dir(out, force=force)
+    t0 = time.perf_counter()
+    with staged_dir(out) as tmp:
+        _say("[1/6] ram design: the default target")
+        cfg = DesignConfig().validate()
+        run_design(cfg, tmp / "design", quiet=True)
+        _say(f"[2/6] ram simulate: an as-built copy, {orbit_frames}-frame orbit video")
+        truth = run_simulate(tmp / "design" / "design.yml", None, SimConfig(trajectory="orbit", frames=orbit_frames,
+                                                                          seed=1, target_seed=7), tmp / "orbit", quiet=False)
+        _say("[3/6] ram map: measuring the as-built target (and the plain OpenCV pipeline on the same frames)")
+        cam = thesis_webcam()
+        d = resolve_dictionary(cfg.dictionary)
+        t = time.perf_counter()
+        from mapper.map_cmd import run_map
+
+        run_map(str(tmp / "orbit" / "video.avi"), tmp / "orbit" / "camera.yml", None, cfg.dictionary,
+                out=tmp / "map.yml", design=tmp / "design" / "design.yml", report=tmp / "map_report", quiet=True)
+        map_s = time.perf_counter() - t
+        from ramdesign.markermap import MarkerMap
+
+        ours_map = MarkerMap.load(tmp / "map.yml")
+        t = time.perf_counter()
+        dets = detect_all(open_frames(tmp / "orbit" / "video.avi"), cam, d, refine=False, progress=False)
+        base_map = build_map(dets, cam, MapperConfig(marker_m=cfg.marker_mm / 1000, use_refined_corners=False)) \
+            .marker_map(d.file_name, cfg.marker_mm / 1000)
+        base_map_s = time.perf_counter() - t
+        m_ours, m_base = _map_score(ours_map, truth["markers"]), _map_score(base_map, truth["markers"])
+        _say(f"[4/6] ram simulate: five stations, {station_frames} frames each")
+        st_truth = run_simulate(tmp / "design" / "design.yml", None,
+                                SimConfig(trajectory="stations", frames=5 * station_frames, seed=2, target_seed=7), tmp / "stations",
+                                quiet=True)
+        _say("[5/6] ram estimate with the measured map (and OpenCV's detector + SQPnP + LM on the same frames)")
+        from .estimate_cmd import run_estimate
+
+        t = time.perf_counter()
+        run_estimate(str(tmp / "stations" / "video.avi"), tmp / "map.yml", tmp / "stations" / "camera.yml",
+                     str(tmp / "poses.csv"), quiet=True)
+        est_s = time.perf_counter() - t
+        tracker = Tracker(ours_map, cam)
+        cap = cv2.VideoCapture(str(tmp / "stations" / "video.avi"))
+        frames = []
+        while True:
+            ok, f = cap.read()
+            if not ok:
+                break
+            frames.append(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY))
+        p_ours, t_ours = [], []
+        for k, g in enumerate(frames):
+            tt = time.perf_counter()
+            r = tracker.track(k, g)
+            t_ours.append(time.perf_counter() - tt)
+            p_ours.append(r.pose.T_cam_map if r.pose else None)
+        p_cv, t_cv = _opencv_track(frames, base_map, cam, d)
+        s_ours = _stations(p_ours, st_truth, ours_map)
+        s_cv = _stations(p_cv, st_truth, base_map)
+        _say("[6/6] ram check and the report")
+        from .check_cmd import run_check
+
+        run_check(tmp / "poses.csv", truth=tmp / "stations" / "truth.json", report=tmp / "check_report", quiet=True)
+        summary = {
+            "map": {"ours": {"rms_mm": m_ours[0], "scale_ppm": m_ours[1], "time_s": map_s},
+                    "opencv": {"rms_mm": m_base[0], "scale_ppm": m_base[1], "time_s": base_map_s}},
+            "stations": {"ours": s_ours | {"ms_per_frame": float(np.median(t_ours) * 1000)},
+                         "opencv": s_cv | {"ms_per_frame": float(np.median(t_cv) * 1000)}},
+            "estimate_command_s": est_s, "total_s": time.perf_counter() - t0}
+        table = _table(summary)
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (tmp / "summary.txt").write_text(table + "\n")
+        _report_pdf(tmp, table)
+    print(table)
+    _say(f"wrote {out}/ (summary.txt, report.pdf, design/, orbit/, map.yml, stations/, poses.csv) in "
+         f"{summary['total_s']:.0f} s")
+    return summary
+
+
+def _opencv_track(frames, mm, cam, d):
+    import cv2
+
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(d.cv_dictionary(), p)
+    poses, times = [], []
+    for g in frames:
+        t = time.perf_counter()
+        c, ids, _ = det.detectMarkers(g)
+        T = None
+        if ids is not None:
+            use = [(cc.reshape(4, 2), int(i)) for cc, i in zip(c, ids.ravel()) if int(i) in mm.corners_m]
+            if use:
+                obj = np.vstack([mm.corners_m[i] for _, i in use])
+                img = np.vstack([cc for cc, _ in use])
+                ok, rv, tv = cv2.solvePnP(obj, img, cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP)
+                rv, tv = cv2.solvePnPRefineLM(obj, img, cam.K, cam.dist, rv, tv)
+                T = np.eye(4)
+                T[:3, :3] = cv2.Rodrigues(rv)[0]
+                T[:3, 3] = tv.ravel()
+        times.append(time.perf_counter() - t)
+        poses.append(T)
+    return poses, times
+
+
+def _table(s: dict) -> str:
+    m, st = s["map"], s["stations"]
+    rows = [("map RMS error vs truth, mm", m["ours"]["rms_mm"], m["opencv"]["rms_mm"], ".4f"),
+            ("map scale error, ppm", m["ours"]["scale_ppm"], m["opencv"]["scale_ppm"], ".0f"),
+            ("mapping time, s", m["ours"]["time_s"], m["opencv"]["time_s"], ".1f"),
+            ("per-frame position error, median mm", st["ours"]["median_mm"], st["opencv"]["median_mm"], ".3f"),
+            ("worst station barycentre error, mm", st["ours"]["max_barycentre_mm"], st["opencv"]["max_barycentre_mm"], ".3f"),
+            ("worst station repeatability RP, mm", max(st["ours"]["RP_mm"]), max(st["opencv"]["RP_mm"]), ".3f"),
+            ("rotation error, median deg", st["ours"]["rotation_median_deg"], st["opencv"]["rotation_median_deg"], ".4f"),
+            ("time per frame, ms", st["ours"]["ms_per_frame"], st["opencv"]["ms_per_frame"], ".1f")]
+    w = max(len(r[0]) for r in rows)
+    lines = [f"{'':{w}}  {'RAM toolkit':>12}  {'plain OpenCV':>12}"]
+    for name, a, b, f in rows:
+        lines.append(f"{name:{w}}  {format(a, f):>12}  {format(b, f):>12}")
+    return "\n".join(lines)
+
+
+def _report_pdf(folder: Path, table: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.image as mpimg
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(8.27, 11.69))
+    fig.text(0.06, 0.96, "RAM toolkit demo: design, simulate, map, track, check", fontsize=14, weight="bold")
+    fig.text(0.06, 0.73, table, family="monospace", fontsize=8.5)
+    pics = [("design/preview.png", "the designed target"), ("orbit/preview.png", "simulated mapping video"),
+            ("map_report/map3d.png", "measured map (deviations x20)"), ("check_report/stations.png", "stations")]
+    for k, (p, title) in enumerate(pics):
+        ax = fig.add_axes([0.05 + 0.47 * (k % 2), 0.05 + 0.33 * (1 - k // 2), 0.43, 0.3])
+        ax.imshow(mpimg.imread(str(folder / p)))
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.savefig(folder / "report.pdf")
+    plt.close(fig)
