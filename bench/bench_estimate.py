@@ -42,32 +42,6 @@ def frames_of(video: Path):
         yield cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
 
 
-def opencv_baseline(video, mm, cam):
-    import cv2
-
-    from ramdesign.dictionaries import resolve_dictionary
-
-    p = cv2.aruco.DetectorParameters()
-    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    det = cv2.aruco.ArucoDetector(resolve_dictionary(mm.dictionary).cv_dictionary(), p)
-    out, times = [], []
-    for g in frames_of(video):
-        t = time.perf_counter()
-        c, ids, _ = det.detectMarkers(g)
-        T = None
-        if ids is not None:
-            obj = np.vstack([mm.corners_m[int(i)] for i in ids.ravel() if int(i) in mm.corners_m])
-            img = np.vstack([cc.reshape(4, 2) for cc, i in zip(c, ids.ravel()) if int(i) in mm.corners_m])
-            ok, rv, tv = cv2.solvePnP(obj, img, cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP)
-            rv, tv = cv2.solvePnPRefineLM(obj, img, cam.K, cam.dist, rv, tv)
-            T = np.eye(4)
-            T[:3, :3] = cv2.Rodrigues(rv)[0]
-            T[:3, 3] = tv.ravel()
-        times.append(time.perf_counter() - t)
-        out.append(T)
-    return out, times
-
-
 def ours(video, mm, cam):
     from estimator.tracker import Tracker
 
@@ -82,25 +56,16 @@ def ours(video, mm, cam):
     return out, times, sig
 
 
-def score(poses, truth_frames, c_map, c_true, R_fit, sig=None):
-    from ramdesign.transforms import r_from_R
+def score(poses, truth_frames, mm, truth, sig=None, times=None):
+    from estimator.baseline import centroid_errors
 
-    err, rot, cover, by_station = [], [], [], {}
-    for T, f in zip(poses, truth_frames):
-        Tt = np.array(f["T_cam_ram"])
-        if T is None:
-            continue
-        e = np.linalg.norm((T[:3, :3] @ c_map + T[:3, 3]) - (Tt[:3, :3] @ c_true + Tt[:3, 3])) * 1000
-        err.append(e)
-        rot.append(np.degrees(np.linalg.norm(r_from_R(Tt[:3, :3].T @ T[:3, :3] @ R_fit.T))))
-        by_station.setdefault(f["station"], []).append((T[:3, :3] @ c_map + T[:3, 3]) - (Tt[:3, :3] @ c_true + Tt[:3, 3]))
-    bary = {s: float(np.linalg.norm(np.mean(v, axis=0)) * 1000) for s, v in by_station.items()}
-    out = {"frames_with_pose": len(err), "per_frame_median_mm": float(np.median(err)),
-           "per_frame_p95_mm": float(np.percentile(err, 95)), "station_barycentre_error_mm": bary,
-           "max_barycentre_error_mm": max(bary.values()), "rotation_median_deg": float(np.median(rot))}
+    out = centroid_errors(poses, truth_frames, mm, truth)
+    per = np.array(out.pop("per_frame_mm"))
     if sig is not None:
         s = np.array([x for x, T in zip(sig, poses) if T is not None])
-        out["coverage_2sigma"] = float(np.mean(np.array(err) < 2 * np.sqrt(3) * s))
+        out["coverage_2sigma"] = float(np.mean(per < 2 * np.sqrt(3) * s))   # sigma is per axis
+    if times is not None:
+        out["median_ms_per_frame"] = float(np.median(times) * 1000)
     return out
 
 
@@ -111,7 +76,6 @@ def main():
     from ramdesign.config import DesignConfig
     from ramdesign.design_cmd import design_summary
     from ramdesign.markermap import MarkerMap
-    from ramdesign.transforms import rigid_fit
 
     cv2.setNumThreads(1)
     ap = argparse.ArgumentParser()
@@ -129,7 +93,7 @@ def main():
         subprocess.run([*RAM, "simulate", "--design", str(d / "design.yml"), "--trajectory", "stations", "--frames",
                         "150", "--seed", "3", "--target-seed", "0", "--out", str(sim), "--force", "--quiet"], check=True)
     truth = json.loads((sim / "truth.json").read_text())
-    c_true = np.mean([np.array(c) for c in truth["markers"].values()], axis=(0, 1))
+    true_corners = {int(k): np.array(v) for k, v in truth["markers"].items()}
     true_map = MarkerMap.load(sim / "truth_map.yml")
     cam = Camera.load(sim / "camera.yml")
     res = {}
@@ -138,17 +102,13 @@ def main():
     if not orbit_map.exists():
         raise SystemExit("run bench/bench_map.py first: it measures the map this benchmark tracks with")
     maps["mapped_by_ram_map"] = MarkerMap.load(orbit_map)
+    from estimator.baseline import opencv_track
+
     for name, mm in maps.items():
-        A = mm.all_corners_m()
-        B = np.vstack([np.array(truth["markers"][str(i)]) for i in mm.ids])
-        R_fit = rigid_fit(A, B)[:3, :3]
-        c_map = A.mean(axis=0)
         p_ours, t_ours, sig = ours(sim / "video.avi", mm, cam)
-        p_cv, t_cv = opencv_baseline(sim / "video.avi", mm, cam)
-        res[name] = {"ours": score(p_ours, truth["frames"], c_map, c_true, R_fit, sig)
-                     | {"median_ms_per_frame": float(np.median(t_ours) * 1000)},
-                     "baseline_opencv": score(p_cv, truth["frames"], c_map, c_true, R_fit)
-                     | {"median_ms_per_frame": float(np.median(t_cv) * 1000)}}
+        p_cv, t_cv = opencv_track(frames_of(sim / "video.avi"), mm, cam)
+        res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, sig, t_ours),
+                     "baseline_opencv": score(p_cv, truth["frames"], mm, true_corners, times=t_cv)}
     # (sim_orbit450 is seed 0: the same fabricated target as these stations, --target-seed 0)
     # the whole command, as a user runs it
     t = time.perf_counter()

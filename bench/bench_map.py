@@ -57,23 +57,18 @@ def simulate(name: str, design_yml: Path, args: list[str]) -> Path:
 
 
 def score(mm, truth: dict[int, np.ndarray], cov: dict | None = None) -> dict:
-    from ramdesign.transforms import rigid_fit
+    from mapper.evaluate import map_errors
 
-    ids = [i for i in mm.ids if i in truth]
-    A = np.vstack([mm.corners_m[i] for i in ids])
-    B = np.vstack([truth[i] for i in ids])
-    T = rigid_fit(A, B)
-    E = A @ T[:3, :3].T + T[:3, 3] - B
-    scale = np.sum(np.linalg.norm(A - A.mean(0), axis=1)) / np.sum(np.linalg.norm(B - B.mean(0), axis=1)) - 1
-    out = {"rms_mm": float(np.sqrt(np.mean(np.sum(E ** 2, axis=1))) * 1000), "scale_ppm": float(scale * 1e6),
-           "markers": len(ids)}
+    e = map_errors(mm, truth)
+    out = {k: e[k] for k in ("rms_mm", "scale_ppm", "markers")}
     if cov is not None:
+        R = e["R_truth_map"]
         d2 = []
-        for k, i in enumerate(ids):
-            c = np.einsum("ij,kjl,ml->kim", T[:3, :3], np.array(cov[str(i)]["corner_covariance_mm2"]), T[:3, :3])
+        for k, i in enumerate(e["ids"]):
+            c = np.einsum("ij,kjl,ml->kim", R, np.array(cov[str(i)]["corner_covariance_mm2"]), R)
             for j in range(4):
-                e = E[4 * k + j] * 1000
-                d2.append(e @ np.linalg.pinv(c[j]) @ e)
+                err = e["errors_m"][4 * k + j] * 1000
+                d2.append(err @ np.linalg.pinv(c[j]) @ err)
         out["coverage_2sigma"] = float(np.mean(np.array(d2) < 8.02))
     return out
 

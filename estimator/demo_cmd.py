@@ -21,44 +21,6 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _map_score(mm, truth_markers: dict) -> tuple[float, float]:
-    from ramdesign.transforms import rigid_fit
-
-    ids = [i for i in mm.ids if str(i) in truth_markers]
-    A = np.vstack([mm.corners_m[i] for i in ids])
-    B = np.vstack([np.array(truth_markers[str(i)]) for i in ids])
-    T = rigid_fit(A, B)
-    E = A @ T[:3, :3].T + T[:3, 3] - B
-    scale = np.sum(np.linalg.norm(A - A.mean(0), axis=1)) / np.sum(np.linalg.norm(B - B.mean(0), axis=1)) - 1
-    return float(np.sqrt(np.mean(np.sum(E ** 2, axis=1))) * 1000), float(scale * 1e6)
-
-
-def _stations(poses, truth, mm) -> dict:
-    from ramdesign.transforms import r_from_R, rigid_fit
-
-    A = mm.all_corners_m()
-    B = np.vstack([np.array(truth["markers"][str(i)]) for i in mm.ids])
-    R_fit = rigid_fit(A, B)[:3, :3]
-    c_map, c_true = A.mean(axis=0), B.mean(axis=0)
-    per, rot, by = [], [], {}
-    for T, f in zip(poses, truth["frames"]):
-        if T is None:
-            continue
-        Tt = np.array(f["T_cam_ram"])
-        d = (T[:3, :3] @ c_map + T[:3, 3]) - (Tt[:3, :3] @ c_true + Tt[:3, 3])
-        per.append(np.linalg.norm(d) * 1000)
-        rot.append(np.degrees(np.linalg.norm(r_from_R(Tt[:3, :3].T @ T[:3, :3] @ R_fit.T))))
-        by.setdefault(f["station"], []).append(d)
-    bary = [float(np.linalg.norm(np.mean(v, axis=0)) * 1000) for v in by.values()]
-    rp = []
-    for v in by.values():
-        v = np.array(v)
-        l = np.linalg.norm(v - v.mean(axis=0), axis=1) * 1000
-        rp.append(float(l.mean() + 3 * l.std(ddof=1)))
-    return {"median_mm": float(np.median(per)), "max_barycentre_mm": max(bary), "barycentres_mm": bary,
-            "RP_mm": rp, "rotation_median_deg": float(np.median(rot))}
-
-
 def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station_frames: int = 20) -> dict:
     import cv2
 
@@ -67,11 +29,13 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
     from mapper.frames import open_frames
     from mapper.mapping import MapperConfig, build_map
     from mapper.simulate import SimConfig
+    from mapper.evaluate import map_errors, truth_markers
     from mapper.simulate_cmd import run_simulate
     from ramdesign.config import DesignConfig
     from ramdesign.design_cmd import run_design
     from ramdesign.dictionaries import resolve_dictionary
 
+    from .baseline import centroid_errors, opencv_track
     from .tracker import Tracker
 
     out = Path(out)
@@ -101,7 +65,8 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
         base_map = build_map(dets, cam, MapperConfig(marker_m=cfg.marker_mm / 1000, use_refined_corners=False)) \
             .marker_map(d.file_name, cfg.marker_mm / 1000)
         base_map_s = time.perf_counter() - t
-        m_ours, m_base = _map_score(ours_map, truth["markers"]), _map_score(base_map, truth["markers"])
+        true_corners = truth_markers(truth)
+        m_ours, m_base = map_errors(ours_map, true_corners), map_errors(base_map, true_corners)
         _say(f"[4/6] ram simulate: five stations, {station_frames} frames each")
         st_truth = run_simulate(tmp / "design" / "design.yml", None,
                                 SimConfig(trajectory="stations", frames=5 * station_frames, seed=2, target_seed=7), tmp / "stations",
@@ -127,16 +92,19 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
             r = tracker.track(k, g)
             t_ours.append(time.perf_counter() - tt)
             p_ours.append(r.pose.T_cam_map if r.pose else None)
-        p_cv, t_cv = _opencv_track(frames, base_map, cam, d)
-        s_ours = _stations(p_ours, st_truth, ours_map)
-        s_cv = _stations(p_cv, st_truth, base_map)
+        p_cv, t_cv = opencv_track(frames, base_map, cam)
+        st_corners = truth_markers(st_truth)
+        s_ours = centroid_errors(p_ours, st_truth["frames"], ours_map, st_corners)
+        s_cv = centroid_errors(p_cv, st_truth["frames"], base_map, st_corners)
+        for s_ in (s_ours, s_cv):
+            del s_["per_frame_mm"]
         _say("[6/6] ram check and the report")
         from .check_cmd import run_check
 
         run_check(tmp / "poses.csv", truth=tmp / "stations" / "truth.json", report=tmp / "check_report", quiet=True)
         summary = {
-            "map": {"ours": {"rms_mm": m_ours[0], "scale_ppm": m_ours[1], "time_s": map_s},
-                    "opencv": {"rms_mm": m_base[0], "scale_ppm": m_base[1], "time_s": base_map_s}},
+            "map": {"ours": {"rms_mm": m_ours["rms_mm"], "scale_ppm": m_ours["scale_ppm"], "time_s": map_s},
+                    "opencv": {"rms_mm": m_base["rms_mm"], "scale_ppm": m_base["scale_ppm"], "time_s": base_map_s}},
             "stations": {"ours": s_ours | {"ms_per_frame": float(np.median(t_ours) * 1000)},
                          "opencv": s_cv | {"ms_per_frame": float(np.median(t_cv) * 1000)}},
             "estimate_command_s": est_s, "total_s": time.perf_counter() - t0}
@@ -150,40 +118,16 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
     return summary
 
 
-def _opencv_track(frames, mm, cam, d):
-    import cv2
-
-    p = cv2.aruco.DetectorParameters()
-    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    det = cv2.aruco.ArucoDetector(d.cv_dictionary(), p)
-    poses, times = [], []
-    for g in frames:
-        t = time.perf_counter()
-        c, ids, _ = det.detectMarkers(g)
-        T = None
-        if ids is not None:
-            use = [(cc.reshape(4, 2), int(i)) for cc, i in zip(c, ids.ravel()) if int(i) in mm.corners_m]
-            if use:
-                obj = np.vstack([mm.corners_m[i] for _, i in use])
-                img = np.vstack([cc for cc, _ in use])
-                ok, rv, tv = cv2.solvePnP(obj, img, cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP)
-                rv, tv = cv2.solvePnPRefineLM(obj, img, cam.K, cam.dist, rv, tv)
-                T = np.eye(4)
-                T[:3, :3] = cv2.Rodrigues(rv)[0]
-                T[:3, 3] = tv.ravel()
-        times.append(time.perf_counter() - t)
-        poses.append(T)
-    return poses, times
-
-
 def _table(s: dict) -> str:
     m, st = s["map"], s["stations"]
     rows = [("map RMS error vs truth, mm", m["ours"]["rms_mm"], m["opencv"]["rms_mm"], ".4f"),
             ("map scale error, ppm", m["ours"]["scale_ppm"], m["opencv"]["scale_ppm"], ".0f"),
             ("mapping time, s", m["ours"]["time_s"], m["opencv"]["time_s"], ".1f"),
             ("per-frame position error, median mm", st["ours"]["median_mm"], st["opencv"]["median_mm"], ".3f"),
-            ("worst station barycentre error, mm", st["ours"]["max_barycentre_mm"], st["opencv"]["max_barycentre_mm"], ".3f"),
-            ("worst station repeatability RP, mm", max(st["ours"]["RP_mm"]), max(st["opencv"]["RP_mm"]), ".3f"),
+            ("worst station barycentre error, mm", st["ours"]["max_barycentre_error_mm"],
+             st["opencv"]["max_barycentre_error_mm"], ".3f"),
+            ("worst station repeatability RP, mm", max(st["ours"]["RP_mm"].values()), max(st["opencv"]["RP_mm"].values()),
+             ".3f"),
             ("rotation error, median deg", st["ours"]["rotation_median_deg"], st["opencv"]["rotation_median_deg"], ".4f"),
             ("time per frame, ms", st["ours"]["ms_per_frame"], st["opencv"]["ms_per_frame"], ".1f")]
     w = max(len(r[0]) for r in rows)

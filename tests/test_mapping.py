@@ -10,7 +10,6 @@ import pytest
 
 from mapper.camera import Camera, thesis_webcam
 from mapper.detect import FrameDetections
-from ramdesign.transforms import rigid_fit
 from mapper.mapping import MapperConfig, build_map
 from ramdesign.errors import UserError
 from ramdesign.geometry import marker_corners_local
@@ -22,13 +21,10 @@ DATA = Path(__file__).parent / "data"
 
 
 def _align_rms_mm(mm: MarkerMap, truth: dict[int, np.ndarray]):
-    ids = [i for i in mm.ids if i in truth]
-    A = np.vstack([mm.corners_m[i] for i in ids])
-    B = np.vstack([truth[i] for i in ids])
-    T = rigid_fit(A, B)
-    E = A @ T[:3, :3].T + T[:3, 3] - B
-    scale = np.sum(np.linalg.norm(A - A.mean(0), axis=1)) / np.sum(np.linalg.norm(B - B.mean(0), axis=1)) - 1
-    return float(np.sqrt(np.mean(np.sum(E ** 2, axis=1))) * 1000), float(scale * 1e6), E
+    from mapper.evaluate import map_errors
+
+    e = map_errors(mm, truth)
+    return e["rms_mm"], e["scale_ppm"], e["errors_m"]
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,19 @@
+"""`ram demo` end to end on a short run: every stage writes its output and the figures favour us."""
+
+import json
+import subprocess
+import sys
+
+
+def test_demo_runs_the_whole_workflow(tmp_path):
+    out = tmp_path / "demo"
+    res = subprocess.run([sys.executable, "-m", "estimator.main", "demo", "--out", str(out), "--orbit-frames", "60",
+                          "--station-frames", "6"], capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "RAM toolkit" in res.stdout and "plain OpenCV" in res.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["map"]["ours"]["rms_mm"] < 0.05 < s["map"]["opencv"]["rms_mm"]
+    assert s["stations"]["ours"]["per_frame_median_mm"] < s["stations"]["opencv"]["per_frame_median_mm"]
+    for f in ("report.pdf", "summary.txt", "map.yml", "poses.csv", "design/ram.step", "orbit/video.avi",
+              "stations/truth.json", "check_report/stations.png", "map_report/map3d.png"):
+        assert (out / f).stat().st_size > 0, f
