@@ -54,7 +54,8 @@ def read_stations_file(path: Path) -> list[tuple[int, int]]:
 
 
 def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto", report: Path | None = None,
-              force: bool = False, quiet: bool = False) -> dict:
+              force: bool = False, quiet: bool = False, occlusion: bool = False, input_spec: str | None = None,
+              map_path: Path | None = None, camera_path: Path | None = None) -> dict:
     frames, valid, t, R, n_markers, rows = read_poses(poses)
     truth_T = None
     if truth is not None:
@@ -88,6 +89,8 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
         st.update({"station": s + 1, "first_frame": int(frames[run[0]]), "last_frame": int(frames[run[-1]]),
                    "distance_m": float(np.linalg.norm(t[run].mean(axis=0)))})
         out["stations"].append(st)
+    if occlusion:
+        out["occlusion"] = _occlusion(out, runs, frames, truth_T, input_spec, map_path, camera_path, quiet)
     side = Path(poses).with_suffix(".json")
     if side.is_file():
         out["markers"] = json.loads(side.read_text()).get("markers")
@@ -98,6 +101,38 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
             (tmp / "check.json").write_text(json.dumps(out, indent=2) + "\n")
             _plots(tmp, out, t, runs)
     return out
+
+
+def _occlusion(out, runs, frames, truth_T, input_spec, map_path, camera_path, quiet) -> dict:
+    """Each station again from 1..N of its markers (needs the video, map and camera)."""
+    if not (input_spec and map_path and camera_path):
+        raise UserError("--occlusion estimates the stations again: give --input VIDEO, --map and --camera too")
+    from mapper.camera import Camera
+    from mapper.frames import open_frames
+
+    from .estimate_cmd import load_map
+    from .occlusion import occlusion_study, station_detections
+    from .tracker import Tracker
+
+    mm = load_map(Path(map_path))
+    cam = Camera.load(camera_path)
+    source = open_frames(input_spec)
+    wanted = {int(frames[k]) for run in runs for k in run}
+    dets = station_detections(source, Tracker(mm, cam), wanted)
+    rng = np.random.default_rng(0)
+    res = {}
+    for s, run in enumerate(runs):
+        fr = [int(frames[k]) for k in run]
+        T_true = None
+        if truth_T is not None and fr[0] in truth_T:
+            T_true = truth_T[fr[0]]
+        res[f"P{s + 1}"] = occlusion_study(dets, fr, mm, cam, rng, T_true=T_true)
+    if not quiet:
+        print("occlusion: RP (mm, mean over marker subsets) by number of markers used", file=sys.stderr)
+        for name, r in res.items():
+            cells = "  ".join(f"{n}:{v['RP_mm_mean']:.3f}" for n, v in r["by_count"].items())
+            print(f"  {name}  {cells}", file=sys.stderr)
+    return res
 
 
 def _table(out: dict) -> str:

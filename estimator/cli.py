@@ -38,6 +38,11 @@ def register(sub) -> None:
     p.add_argument("--truth", type=Path, help="truth.json from ram simulate")
     p.add_argument("--stations", default="auto", help="auto, or a file of 'first_frame,last_frame' lines")
     p.add_argument("--report", type=Path)
+    p.add_argument("--occlusion", action="store_true",
+                   help="estimate each station again from 1..N of its markers (needs --input, --map, --camera)")
+    p.add_argument("--input", help="with --occlusion: the video the poses came from")
+    p.add_argument("--map", type=Path, help="with --occlusion: the map")
+    p.add_argument("--camera", type=Path, help="with --occlusion: the camera file")
     p.add_argument("--force", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run_check)
@@ -89,7 +94,7 @@ def run_check(args) -> int:
     from .check_cmd import run_check as work
 
     work(args.poses, truth=args.truth, stations=args.stations, report=args.report, force=args.force,
-         quiet=args.quiet)
+         quiet=args.quiet, occlusion=args.occlusion, input_spec=args.input, map_path=args.map, camera_path=args.camera)
     return 0
 
 

@@ -63,11 +63,14 @@ def open_input(spec: str):
 def load_map(path: Path) -> MarkerMap:
     mm = MarkerMap.load(path)
     try:
-        resolve_dictionary(mm.dictionary)
+        d = resolve_dictionary(mm.dictionary)
     except UserError:
         raise UserError(f"{path}: aruco_bc_dict {mm.dictionary!r} is not a dictionary this tool knows") from None
     if not mm.ids:
         raise UserError(f"{path}: the map has no markers")
+    bad = [i for i in mm.ids if not 0 <= i < d.n_markers]
+    if bad:
+        raise UserError(f"{path}: marker ids {bad} do not exist in {d.cv_name} (ids 0..{d.n_markers - 1})")
     return mm
 
 

@@ -163,7 +163,10 @@ def test_bad_input(stations, tmp_path):
     pix.write_text((sim / "truth_map.yml").read_text().replace("aruco_bc_mInfoType: 1", "aruco_bc_mInfoType: 0"))
     unknown = tmp_path / "unknown.yml"
     unknown.write_text((sim / "truth_map.yml").read_text().replace("ARUCO_MIP_36h12", "FANCY_DICT"))
+    ids = tmp_path / "ids.yml"
+    ids.write_text((sim / "truth_map.yml").read_text().replace("{ id: 12,", "{ id: 400,"))
     cases = [([str(sim / "video.avi"), "--map", str(empty)], "no markers"),
+             ([str(sim / "video.avi"), "--map", str(ids)], "do not exist"),
              ([str(sim / "video.avi"), "--map", str(pix)], "meters"),
              ([str(sim / "video.avi"), "--map", str(unknown)], "FANCY_DICT"),
              ([str(tmp_path / "none.avi"), "--map", str(sim / "truth_map.yml")], "not found")]
@@ -175,3 +178,46 @@ def test_bad_input(stations, tmp_path):
         assert not out.exists()
     res = subprocess.run([*RAM, "check", str(sim / "camera.yml")], capture_output=True, text=True)
     assert res.returncode == 2 and "not a ram estimate CSV" in res.stderr
+
+
+def test_occlusion_study_precision_grows_with_markers(stations, tmp_path):
+    sim = stations / "sim"
+    res = subprocess.run([*RAM, "check", str(stations / "poses.csv"), "--truth", str(sim / "truth.json"),
+                          "--occlusion", "--input", str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"),
+                          "--camera", str(sim / "camera.yml"), "--report", str(tmp_path / "rep")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    occ = json.loads((tmp_path / "rep" / "check.json").read_text())["occlusion"]
+    assert len(occ) == 3
+    for st in occ.values():
+        by = {int(k): v for k, v in st["by_count"].items()}
+        assert len(by) >= 3
+        assert by[max(by)]["RP_mm_mean"] < by[1]["RP_mm_mean"]      # all markers beat one marker
+    res = subprocess.run([*RAM, "check", str(stations / "poses.csv"), "--occlusion"], capture_output=True, text=True)
+    assert res.returncode == 2 and "--input" in res.stderr
+
+
+def test_tcp_columns_with_handeye(stations, tmp_path):
+    from estimator.handeye import HandEye
+
+    sim = stations / "sim"
+    X = np.eye(4)
+    X[:3, 3] = [1.0, 0.5, 0.8]
+    Z = np.eye(4)
+    Z[:3, 3] = [0.0, 0.0, -0.01]
+    HandEye(X, Z).save(tmp_path / "he.yml")
+    out = tmp_path / "tcp.csv"
+    res = subprocess.run([*RAM, "estimate", str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera",
+                          str(sim / "camera.yml"), "--handeye", str(tmp_path / "he.yml"), "--tcp-offset", "0,0,0.1",
+                          "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    rows = _rows(out)
+    assert "tcp_x_m" in rows[0]
+    r = rows[0]
+    t = np.array([float(r["tx_m"]), float(r["ty_m"]), float(r["tz_m"])])
+    from ramdesign.transforms import R_from_quat
+
+    R = R_from_quat([float(r[k]) for k in ("qw", "qx", "qy", "qz")])
+    # base <- cam <- ram <- flange <- tcp, with T_ram_flange = Z^-1 and the TCP 0.1 m along the flange z
+    expect = X[:3, 3] + R @ (np.array([0, 0, 0.01]) + np.array([0, 0, 0.1])) + t
+    np.testing.assert_allclose([float(r["tcp_x_m"]), float(r["tcp_y_m"]), float(r["tcp_z_m"])], expect, atol=1e-6)

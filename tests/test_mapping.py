@@ -82,6 +82,20 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
     assert fs.getNode("aruco_bc_markers").size() == 13
 
 
+def test_refine_intrinsics_writes_a_camera_close_to_the_truth(simulated, tmp_path):
+    sim = simulated / "sim"
+    out = tmp_path / "map.yml"
+    res = subprocess.run([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"), "--marker-mm",
+                          "88", "--refine-intrinsics", "--out", str(out), "--quiet"], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    refined = Camera.load(tmp_path / "map_camera.yml")
+    truth = Camera.load(sim / "camera.yml")
+    assert abs(refined.K[0, 0] / truth.K[0, 0] - 1) < 0.005
+    assert abs(refined.K[0, 2] - truth.K[0, 2]) < 3.0
+    assert json.loads(out.with_suffix(".json").read_text())["camera_refined"] is not None
+
+
 def test_refined_corners_beat_opencv_on_the_same_pipeline(simulated):
     from mapper.detect import detect_all
     from mapper.frames import open_frames
