@@ -15,7 +15,7 @@ import numpy as np
 
 from ramdesign.atomic import write_text
 from ramdesign.errors import UserError
-from ramdesign.filestorage import open_filestorage
+from ramdesign.filestorage import open_filestorage, read_text
 from ramdesign.transforms import R_from_r, invert_T, r_from_R
 
 
@@ -45,10 +45,7 @@ class HandEye:
 
     @classmethod
     def load(cls, path: Path) -> "HandEye":
-        path = Path(path)
-        if not path.is_file():
-            raise UserError(f"hand-eye file {path} not found: ram handeye writes one")
-        fs = open_filestorage(path.read_text(errors="replace"), str(path))
+        fs = open_filestorage(read_text(path, "hand-eye file", "ram handeye writes one"), str(path))
         try:
             mats = {}
             for key in ("T_base_cam", "T_flange_ram"):

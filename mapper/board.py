@@ -15,7 +15,7 @@ import numpy as np
 from ramdesign.atomic import write_text
 from ramdesign.dictionaries import MarkerDictionary, resolve_dictionary
 from ramdesign.errors import UserError
-from ramdesign.filestorage import open_filestorage
+from ramdesign.filestorage import open_filestorage, read_text
 
 
 @dataclass(frozen=True)
@@ -68,10 +68,7 @@ class BoardConfig:
 
     @classmethod
     def load(cls, path: Path) -> "BoardConfig":
-        path = Path(path)
-        if not path.is_file():
-            raise UserError(f"board file {path} not found: ram board writes one")
-        fs = open_filestorage(path.read_text(errors="replace"), str(path))
+        fs = open_filestorage(read_text(path, "board file", "ram board writes one"), str(path))
         try:
             vals = {}
             for key in ("squares_x", "squares_y", "square_mm", "marker_mm", "dictionary"):

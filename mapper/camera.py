@@ -21,7 +21,7 @@ import numpy as np
 
 from ramdesign.atomic import write_text
 from ramdesign.errors import UserError
-from ramdesign.filestorage import open_filestorage
+from ramdesign.filestorage import open_filestorage, read_text
 
 from . import projection
 
@@ -88,10 +88,8 @@ class Camera:
 
     @classmethod
     def load(cls, path: Path) -> "Camera":
-        path = Path(path)
-        if not path.is_file():
-            raise UserError(f"camera file {path} not found: give an OpenCV camera .yml (ram calibrate writes one)")
-        return cls.from_yaml(path.read_text(errors="replace"), source=str(path))
+        text = read_text(path, "camera file", "give an OpenCV camera .yml (ram calibrate writes one)")
+        return cls.from_yaml(text, source=str(path))
 
     @classmethod
     def from_yaml(cls, text: str, *, source: str = "<camera>") -> "Camera":

@@ -83,7 +83,6 @@ def grid_integral(q: np.ndarray, A: np.ndarray, bx: np.ndarray, by: np.ndarray, 
     """
     if point_samples:
         return _sampled(q, A, bx, by, tables, np.arange(len(q)), point_samples, [np.zeros(len(q)) for _ in tables])
-    M = len(q)
     ix = np.searchsorted(bx, q[:, 0], side="right")
     iy = np.searchsorted(by, q[:, 1], side="right")
     ex = 0.5 * (np.abs(A[:, 0, 0]) + np.abs(A[:, 0, 1]))

@@ -131,7 +131,7 @@ def _average(poses: dict[int, np.ndarray], best, idx, *, root_index: int, sweeps
                 R[i] = _project_so3(acc)
     order = sorted(R)
     col = {i: k for k, i in enumerate(o for o in order if o != root_index)}
-    A, rhs, wts = [], [], []
+    A, rhs = [], []
     for a, b, T, w in edges:
         # t_b - t_a = R_a t_ab
         row = np.zeros((3, 3 * len(col)))

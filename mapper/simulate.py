@@ -127,7 +127,7 @@ class Simulator:
 
     def frame(self, k: int) -> tuple[np.ndarray, dict]:
         """(image (H,W) uint8, truth {frame, T_cam_ram, corners_px}) of frame k."""
-        cfg, cam = self.cfg, self.camera
+        cfg = self.cfg
         rng = np.random.default_rng([self._frame_seed.entropy, k])
         T = self.trajectory.T_cam_ram[k]
         value, cover = render_layers(self.rays, self.layers, T, self.shade(T), point_samples=self.point_samples)

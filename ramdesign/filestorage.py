@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 from .errors import UserError
+
+
+def read_text(path: Path, what: str, hint: str) -> str:
+    """The text of a file the user named, or UserError '<what> <path> not found: <hint>'."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{what} {path} not found: {hint}")
+    return path.read_text(errors="replace")
 
 
 def open_filestorage(text: str, source: str):

@@ -17,7 +17,6 @@ from functools import cached_property
 
 import numpy as np
 
-from .transforms import transform_points  # noqa: F401  (re-exported: used with marker frames)
 
 SQRT2 = math.sqrt(2.0)
 

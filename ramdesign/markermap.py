@@ -23,7 +23,7 @@ import numpy as np
 
 from .atomic import write_text
 from .errors import UserError
-from .filestorage import open_filestorage
+from .filestorage import open_filestorage, read_text
 
 INFO_TYPE_METERS = 1
 
@@ -82,10 +82,7 @@ class MarkerMap:
     @classmethod
     def load(cls, path: Path) -> "MarkerMap":
         """Read an ArUco MarkerMap YAML (ours, ArUco's or MarkerMapper's); raise UserError on bad content."""
-        path = Path(path)
-        if not path.is_file():
-            raise UserError(f"map file {path} not found: give the path of a marker map .yml")
-        return cls.from_yaml(path.read_text(errors="replace"), source=str(path))
+        return cls.from_yaml(read_text(path, "map file", "give the path of a marker map .yml"), source=str(path))
 
     @classmethod
     def from_yaml(cls, text: str, *, source: str = "<map>") -> "MarkerMap":

@@ -11,7 +11,7 @@ import pytest
 from estimator.pnp import estimate_pose
 from mapper.camera import Camera
 from ramdesign.markermap import MarkerMap
-from ramdesign.transforms import r_from_R, transform_points
+from ramdesign.transforms import r_from_R
 
 RAM = [sys.executable, "-m", "estimator.main"]
 
