@@ -26,6 +26,7 @@ from ramdesign.dictionaries import MarkerDictionary
 from ramdesign.marker_image import marker_cells
 
 from .camera import Camera
+from .edgefit_kernel import band_kernel
 from .render import RayMap
 
 INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
@@ -119,27 +120,33 @@ class EdgeRefiner:
                 y1 = int(np.ceil(max(a[1], b[1]) + reach) + 1)
                 if x0 < 0 or y0 < 0 or x1 > W or y1 > H:
                     break                                            # the image border cuts the band
-                ux = self.rays.x[y0:y1, x0:x1] * fx
-                uy = self.rays.y[y0:y1, x0:x1] * fx
                 nx, ny, rho = lines[i, k]
-                d = nx * ux + ny * uy - rho                          # undistorted px, + outward
                 pa, e = cu[k], cu[(k + 1) % 4] - cu[k]
-                t = ((ux - pa[0]) * e[0] + (uy - pa[1]) * e[1]) / (lengths[k] ** 2)
                 end = END_MODULES / m
-                cell_idx = np.clip((t * m).astype(int), 0, m - 1)
-                # a symmetric window: half a module, or less where the blurred step is long flat on both
-                # sides (the flat pixels tell the levels, not the line)
-                inward = np.minimum(np.where(inner[k][cell_idx], IN_BLACK_MODULES, IN_WHITE_MODULES) * mod_across,
-                                    MAX_HALF_WIDTH_PX)
                 outward = min(OUT_MODULES * mod_across, MAX_HALF_WIDTH_PX)
-                sel = (t > end) & (t < 1 - end) & (d < outward) & (d > -inward)
-                idx = np.flatnonzero(sel)
-                if len(idx) < 20:
+                if band_kernel is not None:
+                    cap = (x1 - x0) * (y1 - y0)
+                    bx, by, bv = np.empty(cap), np.empty(cap), np.empty(cap)
+                    cnt = band_kernel(self.rays.x, self.rays.y, gray, fx, x0, x1, y0, y1, nx, ny, rho, pa[0], pa[1],
+                                      e[0], e[1], inner[k], mod_across, IN_BLACK_MODULES, IN_WHITE_MODULES, outward,
+                                      end, bx, by, bv)
+                    ux_s, uy_s, v_s = bx[:cnt], by[:cnt], bv[:cnt]
+                else:
+                    ux = self.rays.x[y0:y1, x0:x1] * fx
+                    uy = self.rays.y[y0:y1, x0:x1] * fx
+                    d = nx * ux + ny * uy - rho                          # undistorted px, + outward
+                    t = ((ux - pa[0]) * e[0] + (uy - pa[1]) * e[1]) / (lengths[k] ** 2)
+                    cell_idx = np.clip((t * m).astype(int), 0, m - 1)
+                    # a symmetric window: half a module each side of the edge
+                    inward = np.where(inner[k][cell_idx], IN_BLACK_MODULES, IN_WHITE_MODULES) * mod_across
+                    sel = (t > end) & (t < 1 - end) & (d < outward) & (d > -inward)
+                    ux_s, uy_s, v_s = ux[sel], uy[sel], gray[y0:y1, x0:x1][sel].astype(float)
+                if len(v_s) < 20:
                     break
-                if len(idx) > MAX_PIXELS_PER_EDGE:      # big markers: a regular subset is plenty
-                    idx = idx[np.linspace(0, len(idx) - 1, MAX_PIXELS_PER_EDGE).astype(int)]
-                rows.append((ux.ravel()[idx], uy.ravel()[idx], gray[y0:y1, x0:x1].ravel()[idx].astype(float),
-                             np.full(len(idx), 4 * i + k)))
+                if len(v_s) > MAX_PIXELS_PER_EDGE:      # big markers: a regular subset is plenty
+                    idx = np.linspace(0, len(v_s) - 1, MAX_PIXELS_PER_EDGE).astype(int)
+                    ux_s, uy_s, v_s = ux_s[idx], uy_s[idx], v_s[idx]
+                rows.append((ux_s, uy_s, v_s, np.full(len(v_s), 4 * i + k)))
             if len(rows) < 4:
                 ok[i] = False
                 continue
@@ -176,24 +183,54 @@ def _intersections(lines: np.ndarray) -> np.ndarray:
 
 
 def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
-    """Batched LM over all edges: parameters per edge (theta, rho, a, b, log sigma).
+    """Fit every edge: the compiled kernel when numba is there, else the numpy reference."""
+    from .edgefit_kernel import fit_kernel
+
+    if fit_kernel is None:
+        return _fit_edges_numpy(band, lines0, iterations)
+    x, y, v, e_full = band["x"], band["y"], band["v"], band["e"]
+    present_ids, starts = np.unique(e_full, return_index=True)
+    counts = np.diff(np.r_[starts, len(v)])
+    e = np.searchsorted(present_ids, e_full)
+    P0 = _initial_parameters(v, e, starts, counts, lines0[present_ids])
+    P, C = fit_kernel(x, y, v, starts.astype(np.int64), counts.astype(np.int64), P0, iterations)
+    return _finish(P, C, counts, present_ids, lines0)
+
+
+def _initial_parameters(v, e, starts, counts, lines):
+    """(n,5) start: the given lines, levels from each edge's 15th and 85th intensity percentiles (the band is
+    half dark, half light), sigma 1."""
+    order = np.lexsort((v, e))
+    vs = v[order]
+    lo = vs[starts + (0.15 * counts).astype(int)]
+    hi = vs[starts + (0.85 * counts).astype(int)]
+    theta = np.arctan2(lines[:, 1], lines[:, 0])
+    return np.stack([theta, lines[:, 2].copy(), lo, hi - lo, np.zeros(len(lines))], axis=1)
+
+
+def _finish(P, C, counts, present_ids, lines0):
+    """Lines (E,3) and per-edge success: enough contrast, a plausible blur, residuals small against it."""
+    th, rh, aa, bb_, ls = P.T
+    rms = np.sqrt(C / np.maximum(counts, 1))
+    ok_p = (bb_ > 8.0) & (np.exp(ls) < 4.0) & (rms < 0.25 * np.abs(bb_)) & np.isfinite(rh)
+    lines = np.array(lines0, float).copy()
+    lines[present_ids] = np.stack([np.cos(th), np.sin(th), rh], axis=1)
+    ok = np.zeros(len(lines0), bool)
+    ok[present_ids] = ok_p
+    return lines, ok
+
+
+def _fit_edges_numpy(band: dict, lines0: np.ndarray, iterations: int = 4):
+    """Batched LM over all edges in numpy: the reference the compiled kernel is tested against.
 
     Pixels arrive grouped by edge (``band["e"]`` non-decreasing), so per-edge sums are one ``reduceat``.
     """
     x, y, v, e_full = band["x"], band["y"], band["v"], band["e"]
-    E = len(lines0)
     present_ids, starts = np.unique(e_full, return_index=True)
     e = np.searchsorted(present_ids, e_full)                 # compact edge index per pixel
     n = len(present_ids)
-    theta = np.arctan2(lines0[present_ids, 1], lines0[present_ids, 0])
-    rho = lines0[present_ids, 2].copy()
-    # initial levels: quantiles of each edge's pixels (the band is half dark, half light)
-    order = np.lexsort((v, e))
-    vs = v[order]
     counts = np.diff(np.r_[starts, len(v)])
-    lo = vs[starts + (0.15 * counts).astype(int)]
-    hi = vs[starts + (0.85 * counts).astype(int)]
-    P = np.stack([theta, rho, lo, hi - lo, np.zeros(n)], axis=1)
+    P = _initial_parameters(v, e, starts, counts, lines0[present_ids])
     lam = np.full(n, 1e-3)
     pairs = [(i, j) for i in range(5) for j in range(i, 5)]
     pi = np.array([p[0] for p in pairs])
@@ -240,11 +277,4 @@ def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
         C = np.where(better, Cn, C)
         if np.all(np.abs(step[:, 1]) < 1e-5):
             break
-    th, rh, aa, bb_, ls = P.T
-    rms = np.sqrt(C / np.maximum(counts, 1))
-    ok_p = (bb_ > 8.0) & (np.exp(ls) < 4.0) & (rms < 0.25 * np.abs(bb_)) & np.isfinite(rh)
-    lines = np.array(lines0, float).copy()
-    lines[present_ids] = np.stack([np.cos(th), np.sin(th), rh], axis=1)
-    ok = np.zeros(E, bool)
-    ok[present_ids] = ok_p
-    return lines, ok
+    return _finish(P, C, counts, present_ids, lines0)
