@@ -181,8 +181,12 @@ def run_design(cfg: DesignConfig, out: Path, *, force: bool = False, quiet: bool
         cfg.design_map().save(tmp / "design.yml")
         summary = design_summary(cfg, float(body.volume), infos, pins, pages)
         (tmp / "design.json").write_text(json.dumps(summary, indent=2) + "\n")
-        _say("[5/5] preview", quiet)
+        _say("[5/5] preview and simulation assets (GLB, OBJ, MuJoCo)", quiet)
         cv2.imwrite(str(tmp / "preview.png"), render_preview(cfg))
+        from .assets import write_assets
+
+        summary["simulation_assets"] = write_assets(cfg, tmp, tmp / "ram.stl")
+        (tmp / "design.json").write_text(json.dumps(summary, indent=2) + "\n")
     _say(f"wrote {out}/: ram.step, ram.stl, parts/ ({len(infos)} parts), faces.pdf ({pages} pages), design.yml, "
-         f"design.json, preview.png", quiet)
+         f"design.json, preview.png, ram.glb, ram.obj, mujoco/ram.xml", quiet)
     return summary

@@ -205,3 +205,54 @@ def test_every_part_slices_in_prusaslicer(built, tmp_path):
         assert used and float(used.group(1)) > 100.0
         x0, x1, y0, y1 = _gcode_xy_extent(gcode)
         assert 0 <= x0 and x1 <= w and 0 <= y0 and y1 <= d, (p["name"], x0, x1, y0, y1)
+
+
+def test_textured_mesh_puts_each_marker_where_the_map_says(built):
+    """Reload ram.glb; each marker's design corners, looked up through the mesh UVs, land on the texture's
+    marker corners, and the texture there decodes to the face's id."""
+    import cv2
+    from trimesh.triangles import points_to_barycentric
+
+    cfg, out, _ = built
+    mesh = trimesh.load(out / "ram.glb", force="mesh")
+    tex = np.asarray(mesh.visual.material.baseColorTexture.convert("L"))
+    H, W = tex.shape
+    dmap = MarkerMap.load(out / "design.yml")
+    det = cv2.aruco.ArucoDetector(cfg.dict_info.cv_dictionary())
+    tri = mesh.triangles
+    for face, mid in cfg.marker_ids().items():
+        f = cfg.geometry.by_name[face]
+        # the map's corners sit 0.4 mm down in the pocket: their texture point is their projection on the face
+        pts = dmap.corners_m[mid] - np.outer((dmap.corners_m[mid] - f.centre_mm / 1000) @ f.normal, f.normal)
+        px = []
+        for p in pts:
+            cand = [k for k in range(len(tri)) if abs(mesh.face_normals[k] @ f.normal - 1) < 1e-9]
+            for k in cand:
+                b = points_to_barycentric(tri[k][None], p[None])[0]
+                if np.all(b > -1e-9):
+                    uv = b @ mesh.visual.uv[mesh.faces[k]]
+                    px.append([uv[0] * W, (1 - uv[1]) * H])
+                    break
+        px = np.array(px)
+        assert px.shape == (4, 2), face
+        # warp that quad (plus a quiet-zone margin) to a square and decode it
+        side = 200
+        margin = side * cfg.quiet_mm / cfg.marker_mm * 0.9
+        dst = np.array([[margin, margin], [side + margin, margin], [side + margin, side + margin],
+                        [margin, side + margin]], np.float32)
+        Hm = cv2.getPerspectiveTransform(px.astype(np.float32), dst)
+        patch = cv2.warpPerspective(tex, Hm, (int(side + 2 * margin), int(side + 2 * margin)))
+        c, ids, _ = det.detectMarkers(patch)
+        assert ids is not None and int(ids.ravel()[0]) == mid, face
+        np.testing.assert_allclose(c[0].reshape(4, 2), dst, atol=2.5)   # 2.5 px of 200: 1 % of the marker
+
+
+def test_mujoco_model_loads_with_the_shell_mass(built):
+    import mujoco
+
+    cfg, out, summary = built
+    model = mujoco.MjModel.from_xml_path(str(out / "mujoco" / "ram.xml"))
+    body = model.body("ram")
+    assert body.mass[0] == pytest.approx(summary["derived"]["mass_pla_g"] / 1000.0, rel=2e-3)
+    assert model.site("ram_frame").pos.tolist() == [0.0, 0.0, 0.0]
+    assert model.nmeshvert > 0 and model.ntex == 1
