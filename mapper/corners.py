@@ -8,11 +8,13 @@ each border edge uses hundreds of pixels per edge and no corner neighbourhood.
 
 Model, per edge: a pixel at undistorted position x (in "undistorted pixels", the normalized coordinates
 times fx) has intensity ``a + b * Phi((n . x - rho) / sigma)``, n = (cos theta, sin theta) pointing out of
-the marker, so a is the black border's level and a + b the quiet zone's. The symmetric blur model keeps the
-fitted line unbiased whatever the true point spread is. Only pixels on the border itself and a little of the
-quiet zone take part: inward, 0.55 module where the data cell next to the border is white (its edge would
-pull the fit), 1.5 modules where it is black; outward, 0.55 module. All edges of a frame are fitted together
-by a batched Levenberg-Marquardt.
+the marker, so a is the black border's level and a + b the quiet zone's. Only pixels within half a module
+(measured across this edge) of the border take part, on both sides: the window must be symmetric, because
+the blurred-step model is not the exact pixel-integrated profile and an asymmetric window turns that
+mismatch into a bias (measured: +-300 ppm of perimeter with a 0.5/1.5-module window). Half a module keeps
+the fit off the code cells (they start one module inside) and inside the quiet zone (at least 3/4 module).
+All edges of a frame are fitted together; the loops run compiled (``edgefit_kernel.py``) when numba is
+installed, in numpy otherwise.
 """
 
 from __future__ import annotations
@@ -30,13 +32,12 @@ from .edgefit_kernel import band_kernel
 from .render import RayMap
 
 INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
-OUT_MODULES = 0.5
-IN_WHITE_MODULES = 0.5
-IN_BLACK_MODULES = 0.5
+OUT_MODULES = 0.5          # window half-widths, in modules across the edge (see the docstring: keep them
+IN_WHITE_MODULES = 0.5     # equal); the inner one may depend on whether the data cell next to the border
+IN_BLACK_MODULES = 0.5     # is white or black
 END_MODULES = 1.15      # leave out this much of each edge next to the corners
 MAX_PIXELS_PER_EDGE = 600
 MIN_MODULE_PX = 4.0      # below this, blur and pixels leave too little border to fit
-MAX_HALF_WIDTH_PX = 1e9   # no cap: a window recentred on a biased first guess would not be symmetric
 
 
 @dataclass
@@ -123,7 +124,7 @@ class EdgeRefiner:
                 nx, ny, rho = lines[i, k]
                 pa, e = cu[k], cu[(k + 1) % 4] - cu[k]
                 end = END_MODULES / m
-                outward = min(OUT_MODULES * mod_across, MAX_HALF_WIDTH_PX)
+                outward = OUT_MODULES * mod_across
                 if band_kernel is not None:
                     cap = (x1 - x0) * (y1 - y0)
                     bx, by, bv = np.empty(cap), np.empty(cap), np.empty(cap)

@@ -143,18 +143,18 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
 
     # outliers are gone: the inliers' plain residuals give the noise level (Huber weights would hide some)
     w = np.ones(norms.shape)
-    cov_model, sigma2 = bundle.marker_covariance(P, w)
-    # contiguous stretches of the video as clusters: neighbouring frames share their view's corner biases
-    n_clusters = int(min(max(len(used) // 10, 2), cfg.clusters))
-    clusters = (np.arange(len(used)) * n_clusters) // max(len(used), 1)
-    cov_cluster = bundle.cluster_covariance(P, w, clusters)
-    scale = _view_correlation_scale(P, cfg.view_bin_deg)
-    D = np.ones(cov_model.shape[0])
-    others = [m for m in range(len(P.R_m)) if m != P.root]
-    for k, m in enumerate(others):
-        D[6 * k:6 * k + 6] = np.sqrt(scale[m])
-    cov_views = cov_model * np.outer(D, D)
-    cov_g = {"cluster": cov_cluster, "model": cov_model, "views": cov_views}[cfg.covariance]
+    cov_g, sigma2 = bundle.marker_covariance(P, w)
+    if cfg.covariance == "cluster":
+        # contiguous stretches of the video as clusters: neighbouring frames share their view's corner biases
+        n_clusters = int(min(max(len(used) // 10, 2), cfg.clusters))
+        cov_g = bundle.cluster_covariance(P, w, (np.arange(len(used)) * n_clusters) // max(len(used), 1))
+    elif cfg.covariance == "views":
+        scale = _view_correlation_scale(P, cfg.view_bin_deg)
+        D = np.ones(cov_g.shape[0])
+        others = [m for m in range(len(P.R_m)) if m != P.root]
+        for k, m in enumerate(others):
+            D[6 * k:6 * k + 6] = np.sqrt(scale[m])
+        cov_g = cov_g * np.outer(D, D)
     corner_cov = _corner_covariances(P, cov_g, cfg.marker_m)
     out_poses = {}
     for i, m in enumerate(marker_ids):

@@ -7,7 +7,6 @@ and one plain cell for the triangles and the base. Mesh units: meters (as the ma
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
