@@ -78,6 +78,7 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
         run_estimate(str(tmp / "stations" / "video.avi"), tmp / "map.yml", tmp / "stations" / "camera.yml",
                      str(tmp / "poses.csv"), quiet=True)
         est_s = time.perf_counter() - t
+        cv2.setNumThreads(1)   # as ram estimate does; both pipelines timed on one core
         tracker = Tracker(ours_map, cam)
         cap = cv2.VideoCapture(str(tmp / "stations" / "video.avi"))
         frames = []

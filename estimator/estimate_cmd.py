@@ -108,13 +108,14 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     to_stdout = out == "-"
     if not to_stdout:
         check_output_file(Path(out), force=force)
+    import cv2
+
     fps = 30.0
     if isinstance(source, FrameSource) and source.video:
-        import cv2
-
         cap = cv2.VideoCapture(source.video)
         fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
         cap.release()
+    cv2.setNumThreads(1)     # one frame at a time on small crops: OpenCV's thread pool costs more than it gives
     tracker = Tracker(mm, camera, refine=refine)
     header = COLUMNS + (TCP_COLUMNS if T_out is not None else [])
     stats: dict[int, list[float]] = {m: [] for m in mm.ids}

@@ -50,7 +50,7 @@ def _residuals(T: np.ndarray, obj: np.ndarray, img: np.ndarray, K, dist, jac: bo
 
 
 def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, *, delta_px: float = 1.0,
-                iterations: int = 20, tol: float = 1e-8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                iterations: int = 20, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Huber-weighted LM. obj (n,3) map points (m), img (n,2) px. Returns (T_cam_map, JtJ (6,6), residuals)."""
     K, dist = camera.K, camera.dist14
     T = T0.copy()
@@ -71,7 +71,7 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray
             T = Tn
             lam = max(lam * 0.3, 1e-9)
             r, J = _residuals(T, obj, img, K, dist, True)
-            if np.max(np.abs(step)) < tol:          # 10 nm, 1e-8 rad: far below any noise
+            if np.max(np.abs(step)) < tol:          # 0.1 um, 1e-7 rad: far below any noise
                 break
         else:
             lam *= 10

@@ -33,7 +33,7 @@ class Tracker:
     searched when that finds nothing.
     """
 
-    def __init__(self, mm: MarkerMap, camera: Camera, *, refine: bool = True, roi_margin: float = 0.35):
+    def __init__(self, mm: MarkerMap, camera: Camera, *, refine: bool = True, roi_margin: float = 0.15):
         self.map = mm
         self.camera = camera
         self.dict = resolve_dictionary(mm.dictionary)

@@ -201,10 +201,15 @@ def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
 def _initial_parameters(v, e, starts, counts, lines):
     """(n,5) start: the given lines, levels from each edge's 15th and 85th intensity percentiles (the band is
     half dark, half light), sigma 1."""
-    order = np.lexsort((v, e))
-    vs = v[order]
-    lo = vs[starts + (0.15 * counts).astype(int)]
-    hi = vs[starts + (0.85 * counts).astype(int)]
+    from .edgefit_kernel import levels_kernel
+
+    if levels_kernel is not None:
+        lo, hi = levels_kernel(v, starts.astype(np.int64), counts.astype(np.int64), 0.15, 0.85)
+    else:
+        order = np.lexsort((v, e))
+        vs = v[order]
+        lo = vs[starts + (0.15 * counts).astype(int)]
+        hi = vs[starts + (0.85 * counts).astype(int)]
     theta = np.arctan2(lines[:, 1], lines[:, 0])
     return np.stack([theta, lines[:, 2].copy(), lo, hi - lo, np.zeros(len(lines))], axis=1)
 

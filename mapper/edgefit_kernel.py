@@ -116,3 +116,18 @@ def _band_kernel(rx, ry, gray, fx, x0, x1, y0, y1, nx, ny, rho, pax, pay, ex, ey
 
 
 band_kernel = numba.njit(cache=True)(_band_kernel) if numba is not None else None
+
+
+def _levels_kernel(v, starts, counts, lo_q, hi_q):
+    """Per edge, the lo_q and hi_q quantiles of its pixels' intensities (sorted slice, nearest rank)."""
+    n = starts.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    for k in range(n):
+        s = np.sort(v[starts[k]:starts[k] + counts[k]])
+        lo[k] = s[int(lo_q * counts[k])]
+        hi[k] = s[int(hi_q * counts[k])]
+    return lo, hi
+
+
+levels_kernel = numba.njit(cache=True)(_levels_kernel) if numba is not None else None

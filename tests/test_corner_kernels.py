@@ -31,6 +31,7 @@ def test_compiled_and_numpy_refinement_agree(monkeypatch):
         with monkeypatch.context() as mp:
             mp.setattr(corners, "band_kernel", None)
             mp.setattr(kern, "fit_kernel", None)
+            mp.setattr(kern, "levels_kernel", None)
             slow, ok_slow = ref.refine(img, ids, c)
         assert np.array_equal(ok_fast, ok_slow)
         np.testing.assert_allclose(fast[ok_fast], slow[ok_slow], atol=1e-6)
