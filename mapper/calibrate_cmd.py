@@ -58,6 +58,8 @@ def run_calibrate(input_spec: str, board: BoardConfig, out: Path, *, invert: boo
     import cv2
 
     board.validate()
+    if max_views < 4:
+        raise UserError(f"--max-views must be at least 4, got {max_views}")
     source = open_frames(input_spec)
     out = Path(out)
     check_output_file(out, force=force)
