@@ -56,10 +56,12 @@ def build_body(cfg: DesignConfig, pins: list[PinSite]):
     body = outer - inner
 
     cutters = []
-    for f in g.squares():
+    for f in (g.squares() if not cfg.print_markers else []):   # sticker pockets; printed markers need none
         T = T_ram_face(f)
         loc = Location(_plane(T[:3, 3], T[:3, 0], T[:3, 2]))
         cutters.append(loc * Box(cfg.tile_mm, cfg.tile_mm, 2.0 * cfg.pocket_depth_mm))
+    if cfg.print_markers:
+        cutters.append(marker_inlays(cfg))
     # ISO 9409-1-50-4-M6: bolts at 45 + 90k degrees, the dowel between two of them at 0 degrees (on +x).
     r = FLANGE_PCD_MM / 2.0
     for k in range(4):
@@ -76,6 +78,58 @@ def build_body(cfg: DesignConfig, pins: list[PinSite]):
     for c in cutters:
         body = body - c
     return body
+
+
+def marker_inlays(cfg: DesignConfig):
+    """The dark cells of every marker as boxes ``inlay_mm`` deep under its face (a Compound): the second
+    filament's volume, and the cavity it fills in the body. Runs of dark cells along a row are one box."""
+    from build123d import Box, Compound, Location
+
+    from .marker_image import marker_cells
+
+    boxes = []
+    mod = cfg.module_mm
+    for face, mid in cfg.marker_ids().items():
+        T = cfg.T_ram_marker(face)
+        cells = marker_cells(cfg.dict_info, mid)
+        m = cells.shape[0]
+        for r in range(m):
+            c = 0
+            while c < m:
+                if not cells[r, c]:
+                    c += 1
+                    continue
+                start = c
+                while c < m and cells[r, c]:
+                    c += 1
+                cx = -cfg.marker_mm / 2 + (start + c) / 2 * mod
+                cy = cfg.marker_mm / 2 - (r + 0.5) * mod
+                o = T[:3, 3] + T[:3, 0] * cx + T[:3, 1] * cy - T[:3, 2] * (cfg.inlay_mm / 2)
+                boxes.append(Location(_plane(o, T[:3, 0], T[:3, 2])) * Box((c - start) * mod, mod, cfg.inlay_mm))
+    return Compound(boxes)
+
+
+def marker_inlay_solids(cfg: DesignConfig):
+    """The inlays fused into one solid per face (touching boxes merged), for the second filament's mesh."""
+    from build123d import Compound
+
+    solids = []
+    for box_set in _per_face(marker_inlays(cfg), cfg):
+        solids.append(box_set[0].fuse(*box_set[1:]) if len(box_set) > 1 else box_set[0])
+    return Compound(solids)
+
+
+def _per_face(compound, cfg: DesignConfig):
+    """Group the inlay boxes by the face they lie under (nearest face centre)."""
+    g = cfg.geometry
+    names = list(cfg.marker_ids())
+    centres = np.array([g.by_name[n].centre_mm for n in names])
+    groups: dict[str, list] = {n: [] for n in names}
+    for b in compound.solids():
+        c = b.center()
+        k = int(np.argmin(np.linalg.norm(centres - np.array([c.X, c.Y, c.Z]), axis=1)))
+        groups[names[k]].append(b)
+    return [v for v in groups.values() if v]
 
 
 def export_mesh_and_step(shape, stl_path, step_path=None, *, tolerance_mm: float = 0.02) -> None:

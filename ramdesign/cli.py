@@ -37,6 +37,10 @@ def register(sub) -> None:
                    help="printed tile thickness; the map puts markers on the tile surface in the 0.5 mm pocket (default 0.1)")
     p.add_argument("--bed-mm", type=_bed, default=(250.0, 210.0, 210.0),
                    help="printer build volume WxDxH (default 250x210x210)")
+    p.add_argument("--print-markers", action="store_true",
+                   help="markers printed into the faces in a second filament: also writes ram_2color.3mf and "
+                        "parts/*.3mf (no sticker pockets)")
+    p.add_argument("--nozzle-mm", type=float, default=0.4, help="with --print-markers: nozzle width (default 0.4)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--force", action="store_true", help="replace an existing non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -49,6 +53,7 @@ def run(args) -> int:
 
     cfg = DesignConfig(edge_mm=args.edge_mm, marker_mm=args.marker_mm, dictionary=args.dictionary,
                        first_id=args.first_id, paper=args.paper, wall_mm=args.wall_mm, base_mm=args.base_mm,
-                       sticker_mm=args.sticker_mm, bed_mm=tuple(args.bed_mm))
+                       sticker_mm=args.sticker_mm, bed_mm=tuple(args.bed_mm), print_markers=args.print_markers,
+                       nozzle_mm=args.nozzle_mm)
     run_design(cfg, args.out, force=args.force, quiet=args.quiet)
     return 0

@@ -50,6 +50,9 @@ class DesignConfig:
                                     # pocket_depth_mm - sticker_mm below the face
     bed_mm: tuple[float, float, float] = (250.0, 210.0, 210.0)
     pin_mm: float = 3.0             # alignment dowel pins across seams (3 mm steel dowel or filament)
+    print_markers: bool = False     # markers printed into the faces in a second filament, not stickers
+    nozzle_mm: float = 0.4          # with print_markers: a module must be at least three nozzle widths
+    inlay_mm: float = 0.6           # with print_markers: depth of the dark cells, flush with the face
 
     @cached_property
     def dict_info(self) -> MarkerDictionary:
@@ -78,6 +81,15 @@ class DesignConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UserError(f"--{name.replace('_', '-')} must be a positive number of millimetres, got {v}")
+        if self.print_markers:
+            if not (math.isfinite(self.nozzle_mm) and self.nozzle_mm > 0):
+                raise UserError(f"--nozzle-mm must be a positive size in mm, got {self.nozzle_mm}")
+            if self.module_mm < 3.0 * self.nozzle_mm:
+                raise UserError(f"a {self.module_mm:.2f} mm marker module is narrower than three {self.nozzle_mm:g} mm "
+                                f"nozzle widths: use --marker-mm {3 * self.nozzle_mm * self.dict_info.modules:.1f} "
+                                "or more, or a finer --nozzle-mm")
+            if not (0 < self.inlay_mm < self.wall_mm):
+                raise UserError(f"the {self.inlay_mm:g} mm marker inlay must be thinner than the {self.wall_mm:g} mm wall")
         if not (math.isfinite(self.sticker_mm) and 0 <= self.sticker_mm <= 3.0):
             raise UserError(f"--sticker-mm must be between 0 and 3 mm, got {self.sticker_mm}")
         if len(self.bed_mm) != 3 or not all(math.isfinite(v) and v > 0 for v in self.bed_mm):
@@ -128,8 +140,9 @@ class DesignConfig:
 
     @property
     def marker_offset_mm(self) -> float:
-        """Height of the printed marker's surface above its face plane (negative: inside the pocket)."""
-        return self.sticker_mm - self.pocket_depth_mm
+        """Height of the printed marker's surface above its face plane (negative: inside the pocket).
+        Printed-in markers are flush with the face."""
+        return 0.0 if self.print_markers else self.sticker_mm - self.pocket_depth_mm
 
     def T_ram_marker(self, face_name: str) -> np.ndarray:
         """(4,4) pose of a marker's frame in the RAM frame, millimetres: its face frame, moved to the sticker."""

@@ -26,8 +26,21 @@ def faces_in_cells(cfg: DesignConfig, cells) -> list[str]:
             and cell_of_point(cfg, f.centre_mm) in cells]
 
 
-def write_parts(cfg: DesignConfig, body, groups, pins, parts_dir: Path) -> list[dict]:
-    """Cut ``body`` into the grouped cells, place each solid on the bed, write ``parts/*.stl``."""
+def _mesh_of(shape, tmpdir: Path, name: str):
+    import trimesh
+
+    from .cad import export_mesh_and_step
+
+    raw = tmpdir / f".{name}.raw.stl"
+    export_mesh_and_step(shape, raw)
+    mesh = trimesh.load(str(raw), force="mesh")
+    raw.unlink()
+    return mesh
+
+
+def write_parts(cfg: DesignConfig, body, groups, pins, parts_dir: Path, inlays=None) -> list[dict]:
+    """Cut ``body`` into the grouped cells, place each solid on the bed, write ``parts/*.stl`` (and with
+    printed-in markers ``parts/*.3mf``: the part and its marker cells as a two-extruder print)."""
     import trimesh
     from build123d import Box, Location
 
@@ -57,6 +70,18 @@ def write_parts(cfg: DesignConfig, body, groups, pins, parts_dir: Path) -> list[
             T, support = place_on_bed(mesh, cfg.bed_mm, name=name)
             mesh.apply_transform(T)
             mesh.export(str(parts_dir / f"{name}.stl"))
+            if inlays is not None:
+                from .threemf import write_3mf
+
+                ink = [s_ for s_ in (inlays & region).solids() if _touches(s_, solid)]
+                vols = [("body", mesh.vertices, mesh.faces, 1)]
+                if ink:
+                    from build123d import Compound
+
+                    im = _mesh_of(Compound(ink), parts_dir, name + "_ink")
+                    im.apply_transform(T)
+                    vols.append(("markers", im.vertices, im.faces, 2))
+                write_3mf(parts_dir / f"{name}.3mf", vols)
             bb = solid.bounding_box()
             centre = np.array([(bb.min.X + bb.max.X) / 2, (bb.min.Y + bb.max.Y) / 2])
             cells = sorted(group)
@@ -70,6 +95,13 @@ def write_parts(cfg: DesignConfig, body, groups, pins, parts_dir: Path) -> list[
                 "watertight": bool(mesh.is_watertight), "footprint_centre_mm": centre.tolist(),
             })
     return infos
+
+
+def _touches(a, b) -> bool:
+    """Whether two solids' bounding boxes overlap (an inlay and the part whose face it lies in)."""
+    A, B = a.bounding_box(), b.bounding_box()
+    return (A.min.X <= B.max.X and B.min.X <= A.max.X and A.min.Y <= B.max.Y and B.min.Y <= A.max.Y
+            and A.min.Z <= B.max.Z and B.min.Z <= A.max.Z)
 
 
 def _face_in_solid(cfg: DesignConfig, face_name: str, solid) -> bool:
@@ -108,8 +140,11 @@ def parts_readme(cfg: DesignConfig, infos: list[dict], pins) -> str:
                   "fixes the rotation (the dowel hole lies on RAM +x).",
                   "4. Glue the other parts on (cyanoacrylate or epoxy on the seam faces), pins in place, and "
                   "clamp until cured.",
-                  "5. Stick the tiles from faces.pdf into the pockets, each id on the face the assembly map "
-                  "gives, its top edge as the arrow shows. Then map the real target with `ram map`."]
+                  ("5. The markers are printed in: print each part_N.3mf as a two-filament print (light body, "
+                   "dark cells on the second extruder). Then map the real target with `ram map`."
+                   if cfg.print_markers else
+                   "5. Stick the tiles from faces.pdf into the pockets, each id on the face the assembly map "
+                   "gives, its top edge as the arrow shows. Then map the real target with `ram map`.")]
     lines += ["", "## Flange interface (ISO 9409-1-50-4-M6, UR5/UR5e)", "",
               f"- 4 x {FLANGE_BOLT_CLEARANCE_MM:g} mm clearance holes on a {FLANGE_PCD_MM:g} mm bolt circle at "
               "45, 135, 225, 315 degrees from RAM +x",
@@ -172,8 +207,19 @@ def run_design(cfg: DesignConfig, out: Path, *, force: bool = False, quiet: bool
              quiet)
         body = build_body(cfg, pins)
         export_mesh_and_step(body, tmp / "ram.stl", tmp / "ram.step")
+        inlays = None
+        if cfg.print_markers:
+            import trimesh as _trimesh
+
+            from .cad import marker_inlay_solids
+            from .threemf import write_3mf
+
+            inlays = marker_inlay_solids(cfg)
+            bm = _trimesh.load(str(tmp / "ram.stl"), force="mesh")
+            im = _mesh_of(inlays, tmp, "ink")
+            write_3mf(tmp / "ram_2color.3mf", [("body", bm.vertices, bm.faces, 1), ("markers", im.vertices, im.faces, 2)])
         _say("[2/5] parts for the printer bed", quiet)
-        infos = write_parts(cfg, body, groups, pins, tmp / "parts")
+        infos = write_parts(cfg, body, groups, pins, tmp / "parts", inlays)
         (tmp / "parts" / "README.md").write_text(parts_readme(cfg, infos, pins))
         _say("[3/5] face sheets", quiet)
         pages = write_face_sheets(cfg, tmp / "faces.pdf")
