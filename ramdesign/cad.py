@@ -85,27 +85,17 @@ def marker_inlays(cfg: DesignConfig):
     filament's volume, and the cavity it fills in the body. Runs of dark cells along a row are one box."""
     from build123d import Box, Compound, Location
 
-    from .marker_image import marker_cells
+    from .marker_image import ink_runs, marker_cells
 
     boxes = []
     mod = cfg.module_mm
     for face, mid in cfg.marker_ids().items():
         T = cfg.T_ram_marker(face)
-        cells = marker_cells(cfg.dict_info, mid)
-        m = cells.shape[0]
-        for r in range(m):
-            c = 0
-            while c < m:
-                if not cells[r, c]:
-                    c += 1
-                    continue
-                start = c
-                while c < m and cells[r, c]:
-                    c += 1
-                cx = -cfg.marker_mm / 2 + (start + c) / 2 * mod
-                cy = cfg.marker_mm / 2 - (r + 0.5) * mod
-                o = T[:3, 3] + T[:3, 0] * cx + T[:3, 1] * cy - T[:3, 2] * (cfg.inlay_mm / 2)
-                boxes.append(Location(_plane(o, T[:3, 0], T[:3, 2])) * Box((c - start) * mod, mod, cfg.inlay_mm))
+        for r, start, end in ink_runs(marker_cells(cfg.dict_info, mid)):
+            cx = -cfg.marker_mm / 2 + (start + end) / 2 * mod
+            cy = cfg.marker_mm / 2 - (r + 0.5) * mod
+            o = T[:3, 3] + T[:3, 0] * cx + T[:3, 1] * cy - T[:3, 2] * (cfg.inlay_mm / 2)
+            boxes.append(Location(_plane(o, T[:3, 0], T[:3, 2])) * Box((end - start) * mod, mod, cfg.inlay_mm))
     return Compound(boxes)
 
 

@@ -18,6 +18,23 @@ def marker_cells(d: MarkerDictionary, marker_id: int) -> np.ndarray:
     return img < 128
 
 
+def ink_runs(cells: np.ndarray) -> list[tuple[int, int, int]]:
+    """(row, first column, one past the last column) of every horizontal run of ink cells; rows from the top."""
+    runs = []
+    m = cells.shape[1]
+    for r in range(cells.shape[0]):
+        col = 0
+        while col < m:
+            if not cells[r, col]:
+                col += 1
+                continue
+            start = col
+            while col < m and cells[r, col]:
+                col += 1
+            runs.append((r, start, col))
+    return runs
+
+
 def marker_tile_image(d: MarkerDictionary, marker_id: int, marker_px: int, quiet_px: int) -> np.ndarray:
     """(n,n) uint8 image: the marker (``marker_px`` wide, nearest-neighbour cells) in a white margin."""
     cells = marker_cells(d, marker_id)

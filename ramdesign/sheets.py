@@ -13,7 +13,7 @@ import numpy as np
 
 from .config import DesignConfig
 from .geometry import MARKER_FACES
-from .marker_image import marker_cells
+from .marker_image import ink_runs, marker_cells
 
 MM = 72.0 / 25.4   # PDF points per millimetre
 PAGE_MARGIN_MM = 10.0
@@ -74,18 +74,10 @@ def draw_marker_cells(c, cells: np.ndarray, x0_mm: float, y0_mm: float, module_m
     """Ink cells (True) of a marker as one filled vector path; (x0, y0) its lower-left corner, mm."""
     p = c.beginPath()
     m = cells.shape[0]
-    for r in range(m):
-        col = 0
-        while col < m:
-            if not cells[r, col]:
-                col += 1
-                continue
-            start = col
-            while col < m and cells[r, col]:
-                col += 1
-            # row r counts from the top; PDF y grows upwards
-            p.rect((x0_mm + start * module_mm) * MM, (y0_mm + (m - 1 - r) * module_mm) * MM,
-                   (col - start) * module_mm * MM, module_mm * MM)
+    for r, start, end in ink_runs(cells):
+        # row r counts from the top; PDF y grows upwards
+        p.rect((x0_mm + start * module_mm) * MM, (y0_mm + (m - 1 - r) * module_mm) * MM,
+               (end - start) * module_mm * MM, module_mm * MM)
     c.setFillGray(0.0)
     c.drawPath(p, stroke=0, fill=1)
 
