@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
 
 from ramdesign.dictionaries import MarkerDictionary
 from ramdesign.marker_image import marker_cells
@@ -231,6 +230,8 @@ def _fit_edges_numpy(band: dict, lines0: np.ndarray, iterations: int = 4):
 
     Pixels arrive grouped by edge (``band["e"]`` non-decreasing), so per-edge sums are one ``reduceat``.
     """
+    from scipy.special import ndtr   # imported here: the compiled path (the usual one) does not need scipy
+
     x, y, v, e_full = band["x"], band["y"], band["v"], band["e"]
     present_ids, starts = np.unique(e_full, return_index=True)
     e = np.searchsorted(present_ids, e_full)                 # compact edge index per pixel
