@@ -31,7 +31,7 @@ def main():
 
     from mapper.camera import Camera
     from mapper.corners import EdgeRefiner
-    from mapper.detect import _detector
+    from mapper.detect import make_detector
     from ramdesign.dictionaries import resolve_dictionary
 
     ap = argparse.ArgumentParser()
@@ -43,7 +43,7 @@ def main():
     truth = json.loads((SIM / "truth.json").read_text())["frames"]
     cam = Camera.load(SIM / "camera.yml")
     d = resolve_dictionary("ARUCO_MIP_36h12")
-    det = _detector(d)
+    det = make_detector(d)
     ref = EdgeRefiner.for_camera(cam, d)
     cap = cv2.VideoCapture(str(SIM / "video.avi"))
     ours_e, cv_e, cv_all_e, ours_p, cv_p, cv_all_p, t_ref = [], [], [], [], [], [], []

@@ -9,7 +9,7 @@ import numpy as np
 
 from mapper.camera import Camera
 from mapper.corners import EdgeRefiner
-from mapper.detect import _detector
+from mapper.detect import make_detector
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import transform_points
@@ -37,7 +37,7 @@ class Tracker:
         self.map = mm
         self.camera = camera
         self.dict = resolve_dictionary(mm.dictionary)
-        self.det = _detector(self.dict)
+        self.det = make_detector(self.dict)
         self.refiner = EdgeRefiner.for_camera(camera, self.dict) if refine else None
         self.margin = roi_margin
         self.prev: np.ndarray | None = None

@@ -38,7 +38,7 @@ class FrameDetections:
 _WORKER: dict = {}
 
 
-def _detector(dictionary: MarkerDictionary):
+def make_detector(dictionary: MarkerDictionary):
     import cv2
 
     params = cv2.aruco.DetectorParameters()
@@ -67,7 +67,7 @@ def _init_worker(dictionary, refiner, valid):
     import cv2
 
     cv2.setNumThreads(1)
-    _WORKER.update(det=_detector(dictionary), refiner=refiner, valid=valid)
+    _WORKER.update(det=make_detector(dictionary), refiner=refiner, valid=valid)
 
 
 def _work(batch):
@@ -99,7 +99,7 @@ def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary
     try:
         if workers <= 1:
             cv2.setNumThreads(1)
-            det = _detector(dictionary)
+            det = make_detector(dictionary)
             for k, g in source:
                 out.append(detect_one(k, g, det, refiner, valid_ids))
                 bar.update(1)

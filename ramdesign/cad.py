@@ -80,46 +80,39 @@ def build_body(cfg: DesignConfig, pins: list[PinSite]):
     return body
 
 
-def marker_inlays(cfg: DesignConfig):
-    """The dark cells of every marker as boxes ``inlay_mm`` deep under its face (a Compound): the second
-    filament's volume, and the cavity it fills in the body. Runs of dark cells along a row are one box."""
-    from build123d import Box, Compound, Location
+def _inlay_boxes(cfg: DesignConfig) -> dict[str, list]:
+    """Face name -> the boxes of its marker's dark cells, ``inlay_mm`` deep under the face; a run of dark
+    cells along a row is one box."""
+    from build123d import Box, Location
 
     from .marker_image import ink_runs, marker_cells
 
-    boxes = []
+    out = {}
     mod = cfg.module_mm
     for face, mid in cfg.marker_ids().items():
         T = cfg.T_ram_marker(face)
+        boxes = []
         for r, start, end in ink_runs(marker_cells(cfg.dict_info, mid)):
             cx = -cfg.marker_mm / 2 + (start + end) / 2 * mod
             cy = cfg.marker_mm / 2 - (r + 0.5) * mod
             o = T[:3, 3] + T[:3, 0] * cx + T[:3, 1] * cy - T[:3, 2] * (cfg.inlay_mm / 2)
             boxes.append(Location(_plane(o, T[:3, 0], T[:3, 2])) * Box((end - start) * mod, mod, cfg.inlay_mm))
-    return Compound(boxes)
+        out[face] = boxes
+    return out
+
+
+def marker_inlays(cfg: DesignConfig):
+    """All dark cells as one Compound of boxes: the cavity the second filament fills in the body."""
+    from build123d import Compound
+
+    return Compound([b for boxes in _inlay_boxes(cfg).values() for b in boxes])
 
 
 def marker_inlay_solids(cfg: DesignConfig):
     """The inlays fused into one solid per face (touching boxes merged), for the second filament's mesh."""
     from build123d import Compound
 
-    solids = []
-    for box_set in _per_face(marker_inlays(cfg), cfg):
-        solids.append(box_set[0].fuse(*box_set[1:]) if len(box_set) > 1 else box_set[0])
-    return Compound(solids)
-
-
-def _per_face(compound, cfg: DesignConfig):
-    """Group the inlay boxes by the face they lie under (nearest face centre)."""
-    g = cfg.geometry
-    names = list(cfg.marker_ids())
-    centres = np.array([g.by_name[n].centre_mm for n in names])
-    groups: dict[str, list] = {n: [] for n in names}
-    for b in compound.solids():
-        c = b.center()
-        k = int(np.argmin(np.linalg.norm(centres - np.array([c.X, c.Y, c.Z]), axis=1)))
-        groups[names[k]].append(b)
-    return [v for v in groups.values() if v]
+    return Compound([b[0].fuse(*b[1:]) if len(b) > 1 else b[0] for b in _inlay_boxes(cfg).values() if b])
 
 
 def export_mesh_and_step(shape, stl_path, step_path=None, *, tolerance_mm: float = 0.02) -> None:
