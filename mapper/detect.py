@@ -39,6 +39,7 @@ _WORKER: dict = {}
 
 
 def make_detector(dictionary: MarkerDictionary):
+    """OpenCV's ArUco detector with sub-pixel corners: the first guess every refinement starts from."""
     import cv2
 
     params = cv2.aruco.DetectorParameters()
