@@ -18,8 +18,6 @@ from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import quat_from_R
 
-from .tracker import Tracker
-
 COLUMNS = ["frame", "time_s", "n_markers", "marker_ids", "reproj_rms_px", "tx_m", "ty_m", "tz_m",
            "qw", "qx", "qy", "qz", "sigma_pos_mm", "sigma_rot_deg"]
 TCP_COLUMNS = ["tcp_x_m", "tcp_y_m", "tcp_z_m", "tcp_qw", "tcp_qx", "tcp_qy", "tcp_qz"]
@@ -116,6 +114,9 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
         fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
         cap.release()
     cv2.setNumThreads(1)     # one frame at a time on small crops: OpenCV's thread pool costs more than it gives
+    frames = iter(source)    # a file's frames start decoding now, while the compiled kernels load
+    from .tracker import Tracker
+
     tracker = Tracker(mm, camera, refine=refine)
     header = COLUMNS + (TCP_COLUMNS if T_out is not None else [])
     stats: dict[int, list[float]] = {m: [] for m in mm.ids}
@@ -126,7 +127,7 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     writer.writerow(header)
     bar = tqdm(total=source.count or None, desc="tracking", unit="frame", disable=quiet or to_stdout, file=sys.stderr)
     try:
-        for k, gray in source:
+        for k, gray in frames:
             res = tracker.track(k, gray)
             writer.writerow(pose_row(k, fps, res, T_out))
             rows += 1

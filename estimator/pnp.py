@@ -14,7 +14,7 @@ import numpy as np
 
 from mapper.camera import Camera
 from mapper.projection import project
-from ramdesign.transforms import R_from_r
+from ramdesign.transforms import R_from_r, nearest_rotation
 
 
 @dataclass(frozen=True)
@@ -50,27 +50,40 @@ def _residuals(T: np.ndarray, obj: np.ndarray, img: np.ndarray, K, dist, jac: bo
 
 
 def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, *, delta_px: float = 1.0,
-                iterations: int = 20, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Huber-weighted LM. obj (n,3) map points (m), img (n,2) px. Returns (T_cam_map, JtJ (6,6), residuals)."""
+                iterations: int = 20, tol: float = 1e-7,
+                compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Huber-weighted LM. obj (n,3) map points (m), img (n,2) px. Returns (T_cam_map, JtJ (6,6), residuals).
+
+    Runs compiled (``pose_kernel``) when numba is installed; this numpy loop is the reference it is tested
+    against (``compiled=False``)."""
+    from .pose_kernel import pose_kernel
+
     K, dist = camera.K, camera.dist14
     T = T0.copy()
+    T[:3, :3] = nearest_rotation(T[:3, :3])     # updates multiply R by rotations: start it on SO(3)
+    if pose_kernel is not None and compiled:
+        R, t, A, r = pose_kernel(np.ascontiguousarray(obj, float), np.ascontiguousarray(img, float), K, dist,
+                                 T[:3, :3].copy(), T[:3, 3].copy(), float(delta_px), int(iterations), float(tol))
+        T[:3, :3], T[:3, 3] = R, t
+        return T, A, r
     lam = 1e-3
     r, J = _residuals(T, obj, img, K, dist, True)
     for _ in range(iterations):
         n = np.linalg.norm(r, axis=1)
         w = np.where(n <= delta_px, 1.0, delta_px / np.maximum(n, 1e-12))
-        A = np.einsum("nri,n,nrj->ij", J, w, J)
-        g = np.einsum("nri,n,nr->i", J, w, r)
+        Jw = J * w[:, None, None]
+        A = np.einsum("nri,nrj->ij", Jw, J)
+        g = np.einsum("nri,nr->i", Jw, r)
         cost = float(np.sum(w[:, None] * r * r))
         step = -np.linalg.solve(A + lam * np.diag(np.diag(A)) + 1e-12 * np.eye(6), g)
         Tn = T.copy()
         Tn[:3, :3] = R_from_r(step[:3]) @ T[:3, :3]
         Tn[:3, 3] = T[:3, 3] + step[3:]
-        rn = _residuals(Tn, obj, img, K, dist, False)
+        # the Jacobian comes with the trial point's residuals: most steps are taken, and it is then needed
+        rn, Jn = _residuals(Tn, obj, img, K, dist, True)
         if float(np.sum(w[:, None] * rn * rn)) < cost:
-            T = Tn
+            T, r, J = Tn, rn, Jn
             lam = max(lam * 0.3, 1e-9)
-            r, J = _residuals(T, obj, img, K, dist, True)
             if np.max(np.abs(step)) < tol:          # 0.1 um, 1e-7 rad: far below any noise
                 break
         else:

@@ -1,5 +1,6 @@
-"""Per-frame tracking of a mapped target: detection (near the predicted target first), the mapper's corner
-refinement, and the pose from all markers at once."""
+"""Per-frame tracking of a mapped target: the markers where the previous poses predict them (checked by their
+codes) or else detected (near the predicted target first), the mapper's corner refinement, and the pose
+from all markers at once."""
 
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import transform_points
 
 from .pnp import PoseEstimate, estimate_pose
+from .prediction import MAX_VIEW_ANGLE_DEG, MarkerGrid, codes_match, predicted_poses, view_angles_deg, visible
+
+REPASS_MODULES = 0.1     # a refined corner this far (in modules) from its start: place the edge windows again
 
 
 @dataclass
@@ -23,17 +27,21 @@ class FrameResult:
     ids: np.ndarray
     corners: np.ndarray
     pose: PoseEstimate | None
+    predicted: bool = False        # the markers came from the prediction, not from detection
 
 
 class Tracker:
     """Holds the map, camera, detector and refiner; ``track(k, gray)`` gives the pose of frame k.
 
-    Tracking mode: when the previous frame had a pose, markers are first searched in the image region where
-    the target should be now (a crop is far cheaper to search than the full frame); the full frame is
-    searched when that finds nothing.
+    Tracking mode, when the frames before had poses: first the markers are taken where the predicted pose
+    puts them, each checked by its code (``prediction``), and detection is skipped when that gives at
+    least three markers (or every marker that should be in view); else markers are searched in the image
+    region where the target should be (a crop is far cheaper to search than the full frame), and the full
+    frame when that finds too few. ``predict=False`` always detects.
     """
 
-    def __init__(self, mm: MarkerMap, camera: Camera, *, refine: bool = True, roi_margin: float = 0.15):
+    def __init__(self, mm: MarkerMap, camera: Camera, *, refine: bool = True, roi_margin: float = 0.15,
+                 predict: bool = True):
         self.map = mm
         self.camera = camera
         self.dict = resolve_dictionary(mm.dictionary)
@@ -41,7 +49,11 @@ class Tracker:
         self.refiner = EdgeRefiner.for_camera(camera, self.dict) if refine else None
         self.margin = roi_margin
         self.prev: np.ndarray | None = None
+        self.history: list[tuple[int, np.ndarray]] = []
         self.all_corners = mm.all_corners_m()
+        self.predict = predict and refine
+        self.grid = MarkerGrid.of(mm, self.refiner._cells) if self.refiner is not None else None
+        self._row = {int(i): r for r, i in enumerate(self.grid.ids)} if self.grid is not None else {}
 
     def _roi(self):
         if self.prev is None:
@@ -81,20 +93,68 @@ class Tracker:
                     break
         return found
 
+    def from_prediction(self, gray: np.ndarray, T_pred: np.ndarray):
+        """(ids, corners) of the markers whose codes show where ``T_pred`` puts them, or None when too few."""
+        from mapper.corners import MIN_MODULE_PX
+
+        idx, uv = visible(self.grid, T_pred, self.camera, MIN_MODULE_PX)
+        if len(idx) == 0:
+            return None
+        good = codes_match(gray, self.grid, idx, T_pred, self.camera)
+        if good.sum() < min(3, len(idx)):
+            return None
+        return self.grid.ids[idx[good]], uv[good]
+
+    def refine(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray):
+        """Edge-refined corners and which markers refined; markers whose corners moved a sizeable part of the
+        band's half-width are refined once more from where they landed, so the band sits centred."""
+        refined, ok = self.refiner.refine(gray, ids, corners)
+        module = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).mean(axis=1) / self.dict.modules
+        moved = np.linalg.norm(refined - corners, axis=2).max(axis=1)
+        again = np.flatnonzero(ok & (moved > REPASS_MODULES * module))
+        if len(again):
+            r2, ok2 = self.refiner.refine(gray, ids[again], refined[again])
+            refined[again], ok[again] = r2, ok2
+        return refined, ok
+
     def track(self, k: int, gray: np.ndarray) -> FrameResult:
-        ids, corners = self.detect(gray)
+        res = None
+        for T_pred in (predicted_poses(self.history, k) if self.predict else []):
+            found = self.from_prediction(gray, T_pred)
+            if found is None:
+                continue
+            res = self._solve(k, gray, *found, T_pred, predicted=True)
+            if res.pose is None or res.pose.rms_px > 0.5 or len(res.ids) < min(3, len(found[0])):
+                res = None              # the prediction did not hold up: detect instead
+            break
+        if res is None:
+            ids, corners = self.detect(gray)
+            res = self._solve(k, gray, ids, corners, self.prev, predicted=False)
+        self.prev = res.pose.T_cam_map if res.pose is not None else None
+        if res.pose is not None:
+            self.history = [*self.history[-1:], (k, res.pose.T_cam_map)]
+        return res
+
+    def _solve(self, k, gray, ids, corners, T_start, *, predicted: bool) -> FrameResult:
         if len(ids) and self.refiner is not None:
-            refined, ok = self.refiner.refine(gray, ids, corners)
-            if ok.sum() >= 3:
+            refined, ok = self.refine(gray, ids, corners)
+            if predicted or ok.sum() >= 3:
                 # OpenCV's own corners are off by tenths of a pixel: they would only pull the pose away
                 ids, corners = ids[ok], refined[ok]
             else:
                 corners = np.where(ok[:, None, None], refined, corners)
-        pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, self.prev) if len(ids) else None
-        if pose is not None and pose.rms_px > 1.0 and self.prev is not None:
+        pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, T_start) if len(ids) else None
+        if pose is not None and pose.rms_px > 1.0 and T_start is not None:
             # the target moved away from the last pose: start afresh and keep the better solution
             fresh = estimate_pose(ids, corners, self.map.corners_m, self.camera, None)
             if fresh is not None and fresh.rms_px < pose.rms_px:
                 pose = fresh
-        self.prev = pose.T_cam_map if pose is not None else None
-        return FrameResult(k, ids, corners, pose)
+        if pose is not None and self.grid is not None and not predicted:
+            # detection also finds markers at grazing views, whose refined corners are biased: leave them
+            # out when three or more others remain (predicted markers were chosen by the same rule)
+            rows = np.array([self._row.get(int(i), -1) for i in ids])
+            steep = (rows >= 0) & (view_angles_deg(self.grid, np.maximum(rows, 0), pose.T_cam_map) > MAX_VIEW_ANGLE_DEG)
+            if steep.any() and (~steep).sum() >= 3:
+                ids, corners = ids[~steep], corners[~steep]
+                pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, pose.T_cam_map) or pose
+        return FrameResult(k, ids, corners, pose, predicted)

@@ -28,6 +28,7 @@ from ramdesign.marker_image import marker_cells
 
 from .camera import Camera
 from .edgefit_kernel import band_kernel
+from .rays import LazyRays
 from .render import RayMap
 
 INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
@@ -36,6 +37,7 @@ IN_WHITE_MODULES = 0.5     # equal); the inner one may depend on whether the dat
 IN_BLACK_MODULES = 0.5     # is white or black
 END_MODULES = 1.15      # leave out this much of each edge next to the corners
 MAX_PIXELS_PER_EDGE = 600
+MIN_PIXELS_PER_EDGE = 20
 MIN_MODULE_PX = 4.0      # below this, blur and pixels leave too little border to fit
 
 
@@ -44,12 +46,14 @@ class EdgeRefiner:
     """Refines detected marker corners in one camera's images (holds the camera's ray map)."""
 
     camera: Camera
-    rays: RayMap
+    rays: RayMap | LazyRays
     dictionary: MarkerDictionary
 
     @classmethod
-    def for_camera(cls, camera: Camera, dictionary: MarkerDictionary, rays: RayMap | None = None) -> "EdgeRefiner":
-        return cls(camera, rays or RayMap.of(camera, jacobians=False), dictionary)
+    def for_camera(cls, camera: Camera, dictionary: MarkerDictionary,
+                   rays: RayMap | LazyRays | None = None) -> "EdgeRefiner":
+        """``rays``: a renderer's full ray map to share; by default the rays are undistorted as bands need them."""
+        return cls(camera, rays or LazyRays(camera), dictionary)
 
     def _cells(self, marker_id: int) -> np.ndarray:
         cache = self.__dict__.setdefault("_cell_cache", {})
@@ -96,6 +100,14 @@ class EdgeRefiner:
         H, W = gray.shape
         m = self.dictionary.modules
         fx = self.camera.K[0, 0]
+        # every band lies within its marker's box grown by the widest reach (1.5 modules + 2 px)
+        lo, hi = corners.min(axis=1), corners.max(axis=1)
+        grow = 1.5 * np.linalg.norm(np.roll(corners_u, -1, axis=1) - corners_u, axis=2).max(axis=1) / m + 3.0
+        self.rays.ensure([(np.floor(lo[i, 0] - grow[i]), np.ceil(hi[i, 0] + grow[i]) + 2,
+                           np.floor(lo[i, 1] - grow[i]), np.ceil(hi[i, 1] + grow[i]) + 2)
+                          for i in range(len(corners)) if ok[i] and np.isfinite(grow[i])])
+        if band_kernel is not None:
+            return self._band_compiled(gray, ids, corners, corners_u, lines, ok)
         xs, ys, vals, eidx = [], [], [], []
         for i in range(len(corners)):
             if not ok[i]:
@@ -103,8 +115,7 @@ class EdgeRefiner:
             c = corners[i]
             cu = corners_u[i]
             lengths = np.linalg.norm(np.roll(cu, -1, axis=0) - cu, axis=1)   # edge k: corner k -> k+1
-            cells = self._cells(int(ids[i]))
-            inner = [cells[1, :], cells[:, m - 2], cells[m - 2, ::-1], cells[::-1, 1]]   # next to TL-TR, TR-BR, ...
+            inner = self._inner(int(ids[i]))
             rows = []
             for k in range(4):
                 # the band's width is set by the module size across this edge: the adjacent edges' length
@@ -124,24 +135,16 @@ class EdgeRefiner:
                 pa, e = cu[k], cu[(k + 1) % 4] - cu[k]
                 end = END_MODULES / m
                 outward = OUT_MODULES * mod_across
-                if band_kernel is not None:
-                    cap = (x1 - x0) * (y1 - y0)
-                    bx, by, bv = np.empty(cap), np.empty(cap), np.empty(cap)
-                    cnt = band_kernel(self.rays.x, self.rays.y, gray, fx, x0, x1, y0, y1, nx, ny, rho, pa[0], pa[1],
-                                      e[0], e[1], inner[k], mod_across, IN_BLACK_MODULES, IN_WHITE_MODULES, outward,
-                                      end, bx, by, bv)
-                    ux_s, uy_s, v_s = bx[:cnt], by[:cnt], bv[:cnt]
-                else:
-                    ux = self.rays.x[y0:y1, x0:x1] * fx
-                    uy = self.rays.y[y0:y1, x0:x1] * fx
-                    d = nx * ux + ny * uy - rho                          # undistorted px, + outward
-                    t = ((ux - pa[0]) * e[0] + (uy - pa[1]) * e[1]) / (lengths[k] ** 2)
-                    cell_idx = np.clip((t * m).astype(int), 0, m - 1)
-                    # a symmetric window: half a module each side of the edge
-                    inward = np.where(inner[k][cell_idx], IN_BLACK_MODULES, IN_WHITE_MODULES) * mod_across
-                    sel = (t > end) & (t < 1 - end) & (d < outward) & (d > -inward)
-                    ux_s, uy_s, v_s = ux[sel], uy[sel], gray[y0:y1, x0:x1][sel].astype(float)
-                if len(v_s) < 20:
+                ux = self.rays.x[y0:y1, x0:x1] * fx
+                uy = self.rays.y[y0:y1, x0:x1] * fx
+                d = nx * ux + ny * uy - rho                          # undistorted px, + outward
+                t = ((ux - pa[0]) * e[0] + (uy - pa[1]) * e[1]) / (lengths[k] ** 2)
+                cell_idx = np.clip((t * m).astype(int), 0, m - 1)
+                # a symmetric window: half a module each side of the edge
+                inward = np.where(inner[k][cell_idx], IN_BLACK_MODULES, IN_WHITE_MODULES) * mod_across
+                sel = (t > end) & (t < 1 - end) & (d < outward) & (d > -inward)
+                ux_s, uy_s, v_s = ux[sel], uy[sel], gray[y0:y1, x0:x1][sel].astype(float)
+                if len(v_s) < MIN_PIXELS_PER_EDGE:
                     break
                 if len(v_s) > MAX_PIXELS_PER_EDGE:      # big markers: a regular subset is plenty
                     idx = np.linspace(0, len(v_s) - 1, MAX_PIXELS_PER_EDGE).astype(int)
@@ -159,6 +162,28 @@ class EdgeRefiner:
             return None
         return {"x": np.concatenate(xs), "y": np.concatenate(ys), "v": np.concatenate(vals),
                 "e": np.concatenate(eidx), "n_edges": 4 * len(corners), "ok_marker": ok}
+
+    def _inner(self, marker_id: int) -> np.ndarray:
+        """(4,m) bool: the cells just inside each border edge (TL-TR, TR-BR, BR-BL, BL-TL), in edge order."""
+        cache = self.__dict__.setdefault("_inner_cache", {})
+        if marker_id not in cache:
+            cells, m = self._cells(marker_id), self.dictionary.modules
+            cache[marker_id] = np.stack([cells[1, :], cells[:, m - 2], cells[m - 2, ::-1], cells[::-1, 1]])
+        return cache[marker_id]
+
+    def _band_compiled(self, gray, ids, corners, corners_u, lines, ok):
+        """``_band`` in one compiled call over all markers (tested equal to the loop above)."""
+        n = len(corners)
+        inner = np.stack([self._inner(int(i)) for i in ids])
+        cap = 4 * n * MAX_PIXELS_PER_EDGE
+        x, y, v, e = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap, np.int64)
+        cnt = band_kernel(self.rays.x, self.rays.y, np.ascontiguousarray(gray), float(self.camera.K[0, 0]),
+                          np.ascontiguousarray(corners, float), np.ascontiguousarray(corners_u, float),
+                          np.ascontiguousarray(lines, float), inner, ok, MIN_MODULE_PX, END_MODULES, OUT_MODULES,
+                          IN_BLACK_MODULES, IN_WHITE_MODULES, MAX_PIXELS_PER_EDGE, MIN_PIXELS_PER_EDGE, x, y, v, e)
+        if cnt == 0:
+            return None
+        return {"x": x[:cnt], "y": y[:cnt], "v": v[:cnt], "e": e[:cnt], "n_edges": 4 * n, "ok_marker": ok}
 
 
 def _line_through(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:

@@ -93,13 +93,14 @@ def project(p_cam: np.ndarray, K: np.ndarray, dist: np.ndarray, *, jacobian: boo
 
 
 def undistort_normalized(xy_d: np.ndarray, dist: np.ndarray, *, iterations: int = 30, tol: float = 1e-14,
-                         jacobian: bool = False):
+                         jacobian: bool = False, start: np.ndarray | None = None):
     """Invert ``distort`` by Newton's method. xy_d (...,2) -> xy (...,2) [, d xy / d xy_d (...,2,2)].
 
     Converges quadratically wherever the distortion is locally invertible (inside the calibrated field of
     view); points where it is not (far outside, where the polynomial folds back) are left as NaN.
+    ``start``: an initial guess (...,2), say OpenCV's approximate undistortion; xy_d itself by default.
     """
-    xy = np.array(xy_d, dtype=float, copy=True)
+    xy = np.array(xy_d if start is None else start, dtype=float, copy=True)
     for _ in range(iterations):
         f, J = distort(xy, dist, jacobian=True)
         r = f - xy_d

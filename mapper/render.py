@@ -89,6 +89,9 @@ class RayMap:
             xy, comps = camera.unproject(uv), ()
         return cls(camera, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), comps)
 
+    def ensure(self, boxes) -> None:
+        """Every pixel's ray is already there (the interface of ``rays.LazyRays``, which fills on demand)."""
+
 
 def _bbox(camera: Camera, T_cam_layer: np.ndarray, outline: np.ndarray, margin: int = 2):
     """Pixel bounding box (x0, x1, y0, y1) of a layer's outline, edges densely sampled for distortion."""

@@ -22,6 +22,12 @@ def invert_T(T_a_b: np.ndarray) -> np.ndarray:
     return out
 
 
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation closest to a (3,3) matrix in the Frobenius norm (its polar factor, from the SVD)."""
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
 def R_from_r(r: np.ndarray) -> np.ndarray:
     """(3,3) rotation from a (3,) Rodrigues vector (angle = norm, radians)."""
     r = np.asarray(r, float)

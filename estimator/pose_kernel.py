@@ -1,0 +1,149 @@
+"""The pose Levenberg-Marquardt of ``pnp.refine_pose`` as one compiled loop (numba), for speed.
+
+Same model, weights and steps as the numpy version in ``pnp`` (tested to agree): Huber-weighted
+reprojection residuals of map points through the pinhole + OpenCV distortion model (``mapper.projection``),
+rotation updated on the left, R <- exp(dr) R. Why compiled: a frame has a few dozen corners, so each numpy
+step is a few microseconds of arithmetic under tens of microseconds of call overhead, about 1 ms a frame
+in all; the loop takes a few hundredths of that. Used when numba is installed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:          # pnp.py's numpy implementation is used instead
+    numba = None
+
+
+def _project_one(p, K, d, uv, Jp):
+    """Pixel of camera-frame point p into uv (2,), and d uv / d p into Jp (2,3)."""
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], \
+        d[10], d[11]
+    iz = 1.0 / p[2]
+    x, y = p[0] * iz, p[1] * iz
+    r2 = x * x + y * y
+    a = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    b = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    R = a / b
+    xd = x * R + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) + r2 * (s1 + s2 * r2)
+    yd = y * R + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y + r2 * (s3 + s4 * r2)
+    uv[0] = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+    uv[1] = K[1, 1] * yd + K[1, 2]
+    da = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    db = k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2)
+    dR = (da * b - a * db) / (b * b)
+    tx = s1 + 2.0 * s2 * r2
+    ty = s3 + 2.0 * s4 * r2
+    j00 = R + 2.0 * x * x * dR + 2.0 * p1 * y + 6.0 * p2 * x + 2.0 * x * tx
+    j01 = 2.0 * x * y * dR + 2.0 * p1 * x + 2.0 * p2 * y + 2.0 * y * tx
+    j10 = 2.0 * x * y * dR + 2.0 * p1 * x + 2.0 * p2 * y + 2.0 * x * ty
+    j11 = R + 2.0 * y * y * dR + 6.0 * p1 * y + 2.0 * p2 * x + 2.0 * y * ty
+    # pixels <- distorted (K's 2x2) <- undistorted (j) <- point (d xy / d p)
+    m00 = K[0, 0] * j00 + K[0, 1] * j10
+    m01 = K[0, 0] * j01 + K[0, 1] * j11
+    m10 = K[1, 1] * j10
+    m11 = K[1, 1] * j11
+    Jp[0, 0], Jp[0, 1], Jp[0, 2] = m00 * iz, m01 * iz, -(m00 * x + m01 * y) * iz
+    Jp[1, 0], Jp[1, 1], Jp[1, 2] = m10 * iz, m11 * iz, -(m10 * x + m11 * y) * iz
+
+
+def _residuals(R, t, obj, img, K, d, r, J):
+    """Residuals r (n,2) and Jacobian J (n,2,6) over (left rotation increment, translation)."""
+    uv = np.empty(2)
+    Jp = np.empty((2, 3))
+    q = np.empty(3)
+    p = np.empty(3)
+    for i in range(obj.shape[0]):
+        for a in range(3):
+            q[a] = R[a, 0] * obj[i, 0] + R[a, 1] * obj[i, 1] + R[a, 2] * obj[i, 2]
+            p[a] = q[a] + t[a]
+        _project_one(p, K, d, uv, Jp)
+        r[i, 0] = uv[0] - img[i, 0]
+        r[i, 1] = uv[1] - img[i, 1]
+        for row in range(2):
+            # d p / d dr = -[q]x, so the rotation columns are Jp @ -[q]x
+            J[i, row, 0] = Jp[row, 2] * q[1] - Jp[row, 1] * q[2]
+            J[i, row, 1] = Jp[row, 0] * q[2] - Jp[row, 2] * q[0]
+            J[i, row, 2] = Jp[row, 1] * q[0] - Jp[row, 0] * q[1]
+            J[i, row, 3] = Jp[row, 0]
+            J[i, row, 4] = Jp[row, 1]
+            J[i, row, 5] = Jp[row, 2]
+
+
+def _rodrigues(w):
+    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    Kx = np.zeros((3, 3))
+    if th < 1e-12:
+        Kx[0, 1], Kx[0, 2], Kx[1, 2] = -w[2], w[1], -w[0]
+        Kx[1, 0], Kx[2, 0], Kx[2, 1] = w[2], -w[1], w[0]
+        return np.eye(3) + Kx
+    k0, k1, k2 = w[0] / th, w[1] / th, w[2] / th
+    Kx[0, 1], Kx[0, 2], Kx[1, 2] = -k2, k1, -k0
+    Kx[1, 0], Kx[2, 0], Kx[2, 1] = k2, -k1, k0
+    return np.eye(3) + math.sin(th) * Kx + (1.0 - math.cos(th)) * (Kx @ Kx)
+
+
+def _pose_lm(obj, img, K, d, R0, t0, delta_px, iterations, tol):
+    """Returns (R, t, JtJ (6,6) unweighted at the solution, residuals (n,2)); see pnp.refine_pose."""
+    n = obj.shape[0]
+    R, t = R0.copy(), t0.copy()
+    r, J = np.empty((n, 2)), np.empty((n, 2, 6))
+    rn, Jn = np.empty((n, 2)), np.empty((n, 2, 6))
+    w = np.empty(n)
+    _residuals(R, t, obj, img, K, d, r, J)
+    lam = 1e-3
+    for _ in range(iterations):
+        A = np.zeros((6, 6))
+        g = np.zeros(6)
+        cost = 0.0
+        for i in range(n):
+            nr = math.sqrt(r[i, 0] * r[i, 0] + r[i, 1] * r[i, 1])
+            w[i] = 1.0 if nr <= delta_px else delta_px / max(nr, 1e-12)
+            cost += w[i] * (r[i, 0] * r[i, 0] + r[i, 1] * r[i, 1])
+            for row in range(2):
+                for a in range(6):
+                    wa = w[i] * J[i, row, a]
+                    g[a] += wa * r[i, row]
+                    for b in range(6):
+                        A[a, b] += wa * J[i, row, b]
+        D = A.copy()
+        for a in range(6):
+            D[a, a] += lam * A[a, a] + 1e-12
+        step = -np.linalg.solve(D, g)
+        Rn = _rodrigues(step[:3]) @ R
+        tn = t + step[3:]
+        _residuals(Rn, tn, obj, img, K, d, rn, Jn)
+        cn = 0.0
+        for i in range(n):
+            cn += w[i] * (rn[i, 0] * rn[i, 0] + rn[i, 1] * rn[i, 1])
+        if cn < cost:
+            R, t = Rn, tn
+            r[:, :] = rn
+            J[:, :, :] = Jn
+            lam = max(lam * 0.3, 1e-9)
+            if np.max(np.abs(step)) < tol:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    A = np.zeros((6, 6))
+    for i in range(n):
+        for row in range(2):
+            for a in range(6):
+                for b in range(6):
+                    A[a, b] += J[i, row, a] * J[i, row, b]
+    return R, t, A, r
+
+
+if numba is not None:
+    _project_one = numba.njit(cache=True, nogil=True)(_project_one)
+    _residuals = numba.njit(cache=True, nogil=True)(_residuals)
+    _rodrigues = numba.njit(cache=True, nogil=True)(_rodrigues)
+    pose_kernel = numba.njit(cache=True, nogil=True)(_pose_lm)
+else:
+    pose_kernel = None

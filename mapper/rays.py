@@ -1,0 +1,75 @@
+"""Undistorted rays of the pixels the corner refiner looks at, computed on first use, tile by tile.
+
+Why not ``render.RayMap``: that undistorts every pixel up front (0.8 s at 1280x720), which is most of a short
+``ram estimate`` run, while the refiner only ever reads bands round the markers, and a tracked target keeps
+to the same part of the image. Here a tile is undistorted the first time a band touches it and kept.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera
+
+TILE_PX = 32
+
+
+def _undistort_pixels(camera: Camera, uv: np.ndarray) -> np.ndarray:
+    """``camera.unproject(uv)``, started from OpenCV's approximate undistortion: two Newton steps to 1e-14
+    instead of four or five from the distorted point (undistorting is most of a tile's cost)."""
+    import cv2
+
+    from .projection import pixels_to_normalized, undistort_normalized
+
+    start = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.dist).reshape(-1, 2)
+    if not np.all(np.isfinite(start)):
+        start = None
+    return undistort_normalized(pixels_to_normalized(uv, camera.K), camera.dist14, start=start)
+
+
+class LazyRays:
+    """``x``, ``y`` (H,W): normalized undistorted coordinates of each pixel, valid where ``ensure`` was called.
+
+    Same values as ``RayMap.of(camera, jacobians=False)`` (tested equal), filled in 32 x 32 tiles.
+    """
+
+    def __init__(self, camera: Camera):
+        self.camera = camera
+        H, W = camera.height, camera.width
+        self.x = np.full((H, W), np.nan)
+        self.y = np.full((H, W), np.nan)
+        self._done = np.zeros((-(-H // TILE_PX), -(-W // TILE_PX)), bool)
+
+    def ensure(self, boxes) -> None:
+        """Make the rays valid over every (x0, x1, y0, y1) pixel box (end-exclusive, clipped to the image)."""
+        H, W = self.x.shape
+        want = np.zeros_like(self._done)
+        for x0, x1, y0, y1 in boxes:
+            x0, y0 = max(int(x0), 0), max(int(y0), 0)
+            x1, y1 = min(int(x1), W), min(int(y1), H)
+            if x1 > x0 and y1 > y0:
+                want[y0 // TILE_PX:(y1 - 1) // TILE_PX + 1, x0 // TILE_PX:(x1 - 1) // TILE_PX + 1] = True
+        todo = np.argwhere(want & ~self._done)
+        if len(todo) == 0:
+            return
+        # one batched undistortion for all new tiles: the Newton solve's overhead is per call, not per pixel
+        v, u = np.mgrid[0:TILE_PX, 0:TILE_PX]
+        rows = (todo[:, 0, None, None] * TILE_PX + v[None]).ravel()
+        cols = (todo[:, 1, None, None] * TILE_PX + u[None]).ravel()
+        inside = (rows < H) & (cols < W)
+        rows, cols = rows[inside], cols[inside]
+        xy = _undistort_pixels(self.camera, np.stack([cols, rows], axis=1).astype(float))
+        self.x[rows, cols] = xy[:, 0]
+        self.y[rows, cols] = xy[:, 1]
+        self._done[todo[:, 0], todo[:, 1]] = True
+
+    def __getstate__(self):
+        # worker processes start empty and fill their own tiles: no 15 MB of NaN through a pipe
+        return {"camera": self.camera}
+
+    def __setstate__(self, state):
+        self.__init__(state["camera"])
+
+    @property
+    def tiles_done(self) -> int:
+        return int(self._done.sum())
