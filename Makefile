@@ -7,7 +7,7 @@ SUDO   := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 # Debian packages the tests need: pdftoppm (PDF -> pixels) and PrusaSlicer's command line.
 DEBS   := poppler-utils prusa-slicer
 
-.PHONY: demo test debs clean bench
+.PHONY: demo test debs clean bench pyc
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,13 +20,18 @@ debs:
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(DEBS) >/dev/null; \
 	fi
 
-demo: $(STAMP)
+# Byte-compiled once here, so every `ram` command starts without compiling its sources (where
+# PYTHONDONTWRITEBYTECODE is set, Python would otherwise recompile them on every run).
+pyc: $(STAMP)
+	$(PY) -m compileall -q ramdesign mapper estimator
+
+demo: $(STAMP) pyc
 	$(VENV)/bin/ram demo --out outputs/demo --force
 
-test: $(STAMP) debs
+test: $(STAMP) debs pyc
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
-bench: $(STAMP)
+bench: $(STAMP) pyc
 	$(PY) bench/run_all.py
 
 clean:

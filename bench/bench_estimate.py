@@ -5,7 +5,9 @@ fresh noise (like the thesis's P1-P5). Scored on the target's centroid against t
 median error, every station's barycentre error, rotation, per-frame time on one core, and how well the
 reported sigma covers the true error. Estimated once with the true map, and once end to end with a map
 measured by ``ram map`` from the orbit video of bench_map.py. Baseline in the same run: OpenCV's ArUco
-detector with sub-pixel corners, SQPnP on all corners, then solvePnPRefineLM.
+detector with sub-pixel corners, SQPnP on all corners, then solvePnPRefineLM; for the whole command, that
+pipeline as the standalone script a user would write (``bench/opencv_estimate.py``), timed against
+``ram estimate`` on the same video in alternating runs (median of five each).
 
     python bench/bench_estimate.py [--json out.json]
 """
@@ -42,10 +44,12 @@ def frames_of(video: Path):
         yield cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
 
 
-def ours(video, mm, cam):
+def ours(video, mm, cam, predict=True):
     from estimator.tracker import Tracker
 
     tr = Tracker(mm, cam)
+    tr.track(0, next(frames_of(video)))            # loads the compiled kernels: a one-off, not a frame's cost
+    tr = Tracker(mm, cam, predict=predict)
     out, times, sig = [], [], []
     for k, g in enumerate(frames_of(video)):
         t = time.perf_counter()
@@ -106,15 +110,30 @@ def main():
 
     for name, mm in maps.items():
         p_ours, t_ours, sig = ours(sim / "video.avi", mm, cam)
+        p_det, t_det, sig_det = ours(sim / "video.avi", mm, cam, predict=False)
         p_cv, t_cv = opencv_track(frames_of(sim / "video.avi"), mm, cam)
         res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, sig, t_ours),
+                     "ours_detecting_every_frame": score(p_det, truth["frames"], mm, true_corners, sig_det, t_det),
                      "baseline_opencv": score(p_cv, truth["frames"], mm, true_corners, times=t_cv)}
+        res[name]["ours"]["mean_ms_per_frame"] = float(np.mean(t_ours) * 1000)
+        res[name]["baseline_opencv"]["mean_ms_per_frame"] = float(np.mean(t_cv) * 1000)
     # (sim_orbit450 is seed 0: the same fabricated target as these stations, --target-seed 0)
-    # the whole command, as a user runs it
-    t = time.perf_counter()
-    subprocess.run([*RAM, "estimate", str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera",
-                    str(sim / "camera.yml"), "--out", str(OUT / "poses_stations.csv"), "--force", "--quiet"], check=True)
-    res["command_s"] = time.perf_counter() - t
+    # the whole command, as a user runs it, against the plain OpenCV script on the same video; alternated,
+    # because the machine's speed drifts over seconds
+    args_io = [str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera", str(sim / "camera.yml")]
+    runs = {"ram_estimate": [], "opencv_script": []}
+    for _ in range(5):
+        t = time.perf_counter()
+        subprocess.run([*RAM, "estimate", *args_io, "--out", str(OUT / "poses_stations.csv"), "--force", "--quiet"],
+                       check=True)
+        runs["ram_estimate"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        subprocess.run([sys.executable, str(ROOT / "bench" / "opencv_estimate.py"), *args_io, "--out",
+                        str(OUT / "poses_stations_opencv.csv")], check=True)
+        runs["opencv_script"].append(time.perf_counter() - t)
+    res["command_s"] = {k: float(np.median(v)) for k, v in runs.items()}
+    res["command_s"]["runs"] = runs
+    res["command_s"]["ratio_opencv_over_ours"] = res["command_s"]["opencv_script"] / res["command_s"]["ram_estimate"]
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

@@ -21,7 +21,7 @@ from ramdesign.transforms import invert_T, nearest_rotation
 
 MAX_VIEW_ANGLE_DEG = 60
 EDGE_MARGIN_PX = 4.0          # predicted corners this close to the image border are not used
-MAX_CELL_ERRORS = 1           # cells allowed to read wrong (glare, a speck); a misprediction breaks many
+MAX_CELL_ERRORS = 2           # samples allowed to read wrong (glare, a speck); a misprediction breaks many
 MIN_CONTRAST = 12.0           # grey levels between the black and the white cells' means
 
 
@@ -34,8 +34,8 @@ class MarkerGrid:
     normals: np.ndarray           # (n,3)
     centres: np.ndarray           # (n,3)
     corners: np.ndarray           # (n,4,3)
-    cell_points: np.ndarray       # (n, m*m, 3)
-    black: np.ndarray             # (n, m*m) bool
+    cell_points: np.ndarray       # (n, 4*m*m, 3): four sample points per cell
+    black: np.ndarray             # (n, 4*m*m) bool: the colour each sample must see
 
     @classmethod
     def of(cls, mm: MarkerMap, cells_of) -> "MarkerGrid":
@@ -45,11 +45,16 @@ class MarkerGrid:
         tl, tr, bl = corners[:, 0], corners[:, 1], corners[:, 3]
         n = np.cross(bl - tl, tr - tl)                     # out of the marker, towards a camera that sees it
         n /= np.linalg.norm(n, axis=1, keepdims=True)
-        black = np.stack([cells_of(int(i)).ravel() for i in ids])
-        m = int(round(np.sqrt(black.shape[1])))
-        r, c = np.divmod(np.arange(m * m), m)
-        s, t = (c + 0.5) / m, (r + 0.5) / m                # along TL->TR and TL->BL
+        cells = np.stack([cells_of(int(i)) for i in ids])             # (n,m,m)
+        m = cells.shape[1]
+        # four samples a cell, a quarter module from its centre: a prediction a quarter module or more off
+        # puts some of them in the neighbouring cell wherever the colour changes
+        cell, q = np.divmod(np.arange(m * m * 4), 4)
+        r, c = np.divmod(cell, m)
+        du, dv = np.array([-0.25, 0.25, -0.25, 0.25])[q], np.array([-0.25, -0.25, 0.25, 0.25])[q]
+        s, t = (c + 0.5 + du) / m, (r + 0.5 + dv) / m       # along TL->TR and TL->BL
         pts = (tl[:, None] + s[None, :, None] * (tr - tl)[:, None] + t[None, :, None] * (bl - tl)[:, None])
+        black = cells[:, r, c]
         return cls(ids, n, corners.mean(axis=1), corners, pts, black)
 
 
@@ -92,7 +97,7 @@ def visible(grid: MarkerGrid, T_cam_map: np.ndarray, camera: Camera, min_module_
         keep = np.all(p[..., 2] > 0, axis=1)
         idx, p = idx[keep], p[keep]
     uv = camera.project(p.reshape(-1, 3)).reshape(-1, 4, 2)
-    m = np.sqrt(grid.black.shape[1])
+    m = np.sqrt(grid.black.shape[1] / 4)
     side = np.linalg.norm(np.roll(uv, -1, axis=1) - uv, axis=2).min(axis=1)
     inside = (np.all(uv >= EDGE_MARGIN_PX, axis=(1, 2)) & np.all(uv[..., 0] <= camera.width - 1 - EDGE_MARGIN_PX, axis=1)
               & np.all(uv[..., 1] <= camera.height - 1 - EDGE_MARGIN_PX, axis=1))

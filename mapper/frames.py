@@ -4,8 +4,9 @@
 clear line before they write anything; iteration then streams frames one at a time, decoded ahead in a
 background thread (OpenCV's decoders release the GIL, so decoding overlaps the caller's work on the other
 core). Motion-JPEG videos, what webcams record, are decoded straight to grey from their JPEG packets:
-libjpeg then decodes only the luma plane, with no colour conversion (4.2 ms instead of 6.0 ms a 720p frame;
-the grey levels agree with decode-then-convert to within one level, from rounding).
+libjpeg then decodes only the luma plane, with no colour conversion (4.2 ms instead of 6.0 ms a 720p frame).
+The levels agree with decode-then-convert to a level or two; against the frames that were written, the luma
+plane is unbiased while FFmpeg's colour path comes out about one level dark (tests/test_frames.py).
 """
 
 from __future__ import annotations

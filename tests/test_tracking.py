@@ -1,0 +1,126 @@
+"""Tracking by prediction against detection, on rendered frames with exact truth; the compiled pose LM
+against its numpy reference."""
+
+import numpy as np
+import pytest
+
+from estimator.pnp import refine_pose
+from estimator.prediction import MarkerGrid, codes_match, predicted_poses, visible
+from estimator.tracker import Tracker
+from mapper.camera import thesis_webcam
+from mapper.corners import MIN_MODULE_PX
+from mapper.simulate import SimConfig, Simulator
+from mapper.target import TargetModel
+from ramdesign.config import DesignConfig
+from ramdesign.transforms import R_from_r, nearest_rotation
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cfg = DesignConfig().validate()
+    model = TargetModel.from_map(cfg, cfg.design_map())
+    cam = thesis_webcam()
+    sim = Simulator(model, cam, SimConfig(trajectory="stations", n_stations=2, frames=24, seed=5), )
+    frames = [sim.frame(k) for k in range(len(sim))]
+    return model.true_map(), cam, frames
+
+
+def _centroid_error_mm(T, truth, mm):
+    c = mm.all_corners_m().mean(axis=0)
+    Tt = np.array(truth["T_cam_ram"])
+    return float(np.linalg.norm((T[:3, :3] @ c + T[:3, 3]) - (Tt[:3, :3] @ c + Tt[:3, 3])) * 1000)
+
+
+def _track(mm, cam, frames, predict):
+    tr = Tracker(mm, cam, predict=predict)
+    return [tr.track(k, img) for k, (img, _) in enumerate(frames)]
+
+
+def test_prediction_skips_detection_and_agrees_with_it(scene):
+    mm, cam, frames = scene
+    pred = _track(mm, cam, frames, True)
+    det = _track(mm, cam, frames, False)
+    stations = [t["station"] for _, t in frames]
+    firsts = {k for k in range(len(frames)) if k == 0 or stations[k] != stations[k - 1]}
+    # the first frame of each station must be detected (nothing to predict from, or a jump)
+    assert all(not pred[k].predicted for k in firsts)
+    assert sum(r.predicted for r in pred) >= len(frames) - 2 * len(firsts)
+    e_pred = [_centroid_error_mm(r.pose.T_cam_map, t, mm) for r, (_, t) in zip(pred, frames)]
+    e_det = [_centroid_error_mm(r.pose.T_cam_map, t, mm) for r, (_, t) in zip(det, frames)]
+    assert np.median(e_pred) < 0.1 and np.median(e_det) < 0.1, (np.median(e_pred), np.median(e_det))
+    # no drift: feeding poses back into the prediction must not let errors grow along a static station
+    assert max(e_pred) < 0.4, max(e_pred)
+    for r in pred:
+        R = r.pose.T_cam_map[:3, :3]
+        assert np.abs(R.T @ R - np.eye(3)).max() < 1e-9
+
+
+def test_codes_reject_a_prediction_half_a_module_off(scene):
+    mm, cam, frames = scene
+    img, truth = frames[3]
+    tr = Tracker(mm, cam)
+    T = np.array(truth["T_cam_ram"])
+    idx, _ = visible(tr.grid, T, cam, MIN_MODULE_PX)
+    assert len(idx) >= 3
+    assert codes_match(img, tr.grid, idx, T, cam).all()
+    c0 = mm.corners_m[mm.ids[0]]
+    module_m = np.linalg.norm(c0[1] - c0[0]) / tr.dict.modules
+    for axis in (0, 1):
+        near, off = T.copy(), T.copy()
+        near[axis, 3] += 0.1 * module_m            # a target that moved a little is still recognised
+        assert codes_match(img, tr.grid, idx, near, cam).all()
+        off[axis, 3] += 0.5 * module_m
+        assert not codes_match(img, tr.grid, idx, off, cam).any()
+    turned = T.copy()
+    turned[:3, :3] = R_from_r([0.0, 0.0, np.radians(90.0)]) @ T[:3, :3]
+    assert not codes_match(img, tr.grid, idx, turned, cam).any()
+
+
+def test_marker_grid_normals_face_a_camera_that_sees_them(scene):
+    mm, cam, frames = scene
+    grid = MarkerGrid.of(mm, Tracker(mm, cam).refiner._cells)
+    _, truth = frames[0]
+    T = np.array(truth["T_cam_ram"])
+    seen = {int(k) for k in truth["corners_px"]}
+    idx, uv = visible(grid, T, cam, MIN_MODULE_PX)
+    assert {int(grid.ids[i]) for i in idx} <= seen
+    for i, c in zip(idx, uv):
+        np.testing.assert_allclose(c, truth["corners_px"][str(grid.ids[i])], atol=1e-6)
+
+
+def test_predicted_poses_constant_velocity():
+    T0, T1 = np.eye(4), np.eye(4)
+    T1[:3, :3] = R_from_r([0.0, 0.01, 0.0])
+    T1[:3, 3] = [0.001, 0.0, 0.0]
+    cands = predicted_poses([(4, T0), (5, T1)], 6)
+    assert len(cands) == 2
+    np.testing.assert_allclose(cands[0], T1 @ T1, atol=1e-12)
+    np.testing.assert_allclose(cands[1], T1)
+    assert predicted_poses([(4, T0), (5, T1)], 7) == []              # frame 6 had no pose
+    assert len(predicted_poses([(3, T0), (5, T1)], 6)) == 1           # not consecutive: no velocity
+
+
+def test_nearest_rotation():
+    R = R_from_r([0.3, -0.2, 0.5])
+    np.testing.assert_allclose(nearest_rotation(R), R, atol=1e-12)
+    S = nearest_rotation(R * 1.001 + 1e-4)
+    assert np.abs(S.T @ S - np.eye(3)).max() < 1e-12 and np.linalg.det(S) > 0
+
+
+def test_compiled_pose_lm_matches_numpy(rng):
+    cam = thesis_webcam()
+    obj = rng.uniform(-0.15, 0.15, (40, 3))
+    T = np.eye(4)
+    T[:3, :3] = R_from_r([0.3, -0.2, 0.1])
+    T[:3, 3] = [0.05, -0.02, 1.3]
+    img = cam.project(obj @ T[:3, :3].T + T[:3, 3]) + rng.normal(0, 0.05, (40, 2))
+    img[3] += 5.0                       # an outlier, so the Huber weights matter
+    T0 = T.copy()
+    T0[:3, 3] += [0.002, -0.001, 0.01]
+    T0[:3, :3] = R_from_r([0.01, 0.0, 0.0]) @ T0[:3, :3]
+    fast = refine_pose(obj, img, cam, T0)
+    slow = refine_pose(obj, img, cam, T0, compiled=False)
+    np.testing.assert_allclose(fast[0], slow[0], atol=1e-12)
+    np.testing.assert_allclose(fast[1], slow[1], rtol=1e-9)
+    np.testing.assert_allclose(fast[2], slow[2], atol=1e-9)
+    assert np.linalg.norm(fast[0][:3, 3] - T[:3, 3]) < 1e-3      # from 10 mm off to the noise level
