@@ -99,7 +99,8 @@ def visible(grid: MarkerGrid, T_cam_map: np.ndarray, camera: Camera, min_module_
     uv = camera.project(p.reshape(-1, 3)).reshape(-1, 4, 2)
     m = np.sqrt(grid.black.shape[1] / 4)
     side = np.linalg.norm(np.roll(uv, -1, axis=1) - uv, axis=2).min(axis=1)
-    inside = (np.all(uv >= EDGE_MARGIN_PX, axis=(1, 2)) & np.all(uv[..., 0] <= camera.width - 1 - EDGE_MARGIN_PX, axis=1)
+    inside = (np.all(uv >= EDGE_MARGIN_PX, axis=(1, 2))
+              & np.all(uv[..., 0] <= camera.width - 1 - EDGE_MARGIN_PX, axis=1)
               & np.all(uv[..., 1] <= camera.height - 1 - EDGE_MARGIN_PX, axis=1))
     keep = inside & (side / m >= min_module_px)
     return idx[keep], uv[keep]

@@ -19,6 +19,7 @@ from .pnp import PoseEstimate, estimate_pose
 from .prediction import MAX_VIEW_ANGLE_DEG, MarkerGrid, codes_match, predicted_poses, view_angles_deg, visible
 
 REPASS_MODULES = 0.1     # a refined corner this far (in modules) from its start: place the edge windows again
+RETRY_EVERY = 8          # after three predictions in a row failed (hand-held jerks), try one frame in this many
 
 
 @dataclass
@@ -52,6 +53,8 @@ class Tracker:
         self.history: list[tuple[int, np.ndarray]] = []
         self.all_corners = mm.all_corners_m()
         self.predict = predict and refine
+        self._misses = 0                  # predictions that failed in a row
+        self._last_rms_px = 0.0
         self.grid = MarkerGrid.of(mm, self.refiner._cells) if self.refiner is not None else None
         self._row = {int(i): r for r, i in enumerate(self.grid.ids)} if self.grid is not None else {}
 
@@ -119,20 +122,27 @@ class Tracker:
 
     def track(self, k: int, gray: np.ndarray) -> FrameResult:
         res = None
-        for T_pred in (predicted_poses(self.history, k) if self.predict else []):
+        attempt = self.predict and (self._misses < 3 or k % RETRY_EVERY == 0)
+        candidates = predicted_poses(self.history, k) if attempt else []
+        for T_pred in candidates:
             found = self.from_prediction(gray, T_pred)
             if found is None:
                 continue
             res = self._solve(k, gray, *found, T_pred, predicted=True)
-            if res.pose is None or res.pose.rms_px > 0.5 or len(res.ids) < min(3, len(found[0])):
-                res = None              # the prediction did not hold up: detect instead
+            # a fit clearly worse than the last frame's, or markers lost in refinement: detect instead
+            if (res.pose is None or res.pose.rms_px > max(0.5, 3.0 * self._last_rms_px)
+                    or len(res.ids) < min(3, len(found[0]))):
+                res = None
             break
+        if candidates:
+            self._misses = 0 if res is not None else self._misses + 1
         if res is None:
             ids, corners = self.detect(gray)
             res = self._solve(k, gray, ids, corners, self.prev, predicted=False)
         self.prev = res.pose.T_cam_map if res.pose is not None else None
         if res.pose is not None:
             self.history = [*self.history[-1:], (k, res.pose.T_cam_map)]
+            self._last_rms_px = res.pose.rms_px
         return res
 
     def _solve(self, k, gray, ids, corners, T_start, *, predicted: bool) -> FrameResult:
@@ -153,7 +163,8 @@ class Tracker:
             # detection also finds markers at grazing views, whose refined corners are biased: leave them
             # out when three or more others remain (predicted markers were chosen by the same rule)
             rows = np.array([self._row.get(int(i), -1) for i in ids])
-            steep = (rows >= 0) & (view_angles_deg(self.grid, np.maximum(rows, 0), pose.T_cam_map) > MAX_VIEW_ANGLE_DEG)
+            angles = view_angles_deg(self.grid, np.maximum(rows, 0), pose.T_cam_map)
+            steep = (rows >= 0) & (angles > MAX_VIEW_ANGLE_DEG)
             if steep.any() and (~steep).sum() >= 3:
                 ids, corners = ids[~steep], corners[~steep]
                 pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, pose.T_cam_map) or pose

@@ -24,7 +24,7 @@ import numpy as np
 from ramdesign.errors import UserError
 
 T = TypeVar("T")
-PREFETCH_BYTES = 64 * 2**20     # frames decoded ahead, at most (60 frames of 720p grey)
+PREFETCH_BYTES = 256 * 2**20    # frames decoded ahead, at most (270 frames of 720p grey, 30 of 4K)
 IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 
 
@@ -44,7 +44,7 @@ class FrameSource:
     images: list[str] | None = None
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
-        depth = max(2, min(64, PREFETCH_BYTES // max(self.size[0] * self.size[1], 1)))
+        depth = max(2, min(512, PREFETCH_BYTES // max(self.size[0] * self.size[1], 1)))
         return prefetch(self.frames(), depth)
 
     def frames(self) -> Iterator[tuple[int, np.ndarray]]:
