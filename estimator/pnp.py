@@ -94,11 +94,21 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray
     return T, A, r
 
 
+def _per_marker_rms(r: np.ndarray, mids: list[int]) -> dict[int, float]:
+    """Each marker's RMS reprojection residual, px; r holds four rows per marker in ``mids`` order."""
+    return {m: float(np.sqrt(np.mean(np.sum(r[4 * k:4 * k + 4] ** 2, axis=1)))) for k, m in enumerate(mids)}
+
+
+def _reproject(T: np.ndarray, obj: np.ndarray, camera: Camera) -> np.ndarray:
+    return project(obj @ T[:3, :3].T + T[:3, 3], camera.K, camera.dist14)
+
+
 def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, np.ndarray], camera: Camera,
                   T_prev: np.ndarray | None = None, *, reject_px: float = 0.15,
                   sigma_floor_px: float = 0.02) -> PoseEstimate | None:
     """Pose from every mapped marker in view; markers whose own RMS stands out are dropped and the pose
-    solved again (a "blinking" marker, a misdetection). None when no marker of the map is seen."""
+    solved again (a "blinking" marker, a misdetection, a marker half hidden), one at a time while more than
+    two remain. None when no marker of the map is seen."""
     import cv2
 
     use = [i for i, m in enumerate(ids) if int(m) in map_corners]
@@ -118,20 +128,38 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
     else:
         T0 = T_prev
     rejected = []
-    for _ in range(3):
-        T, A, r = refine_pose(obj, img, camera, T0)
-        per = {m: float(np.sqrt(np.mean(np.sum(r[4 * k:4 * k + 4] ** 2, axis=1)))) for k, m in enumerate(mids)}
-        med = float(np.median(list(per.values())))
+    T, A, r = refine_pose(obj, img, camera, T0)
+    while True:
+        per = _per_marker_rms(r, mids)
         worst = max(per, key=per.get)
-        if len(mids) > 2 and per[worst] > max(reject_px, 3.0 * med):
-            k = mids.index(worst)
-            rejected.append(worst)
-            mids.pop(k)
-            obj = np.delete(obj, slice(4 * k, 4 * k + 4), axis=0)
-            img = np.delete(img, slice(4 * k, 4 * k + 4), axis=0)
-            T0 = T
-            continue
-        break
+        if len(mids) <= 2 or per[worst] <= reject_px:
+            break
+        drop, refit = None, None
+        if per[worst] > 3.0 * float(np.median(list(per.values()))):
+            drop = worst
+        else:
+            # several markers disagree (an occluder across two of them), so the median is no reference: drop
+            # the one whose removal leaves the others consistent, judged on refits without it
+            best = np.inf
+            for m in sorted(per, key=per.get, reverse=True)[:3]:
+                k = mids.index(m)
+                keep = np.ones(len(mids) * 4, bool)
+                keep[4 * k:4 * k + 4] = False
+                fit = refine_pose(obj[keep], img[keep], camera, T)
+                rest = _per_marker_rms(fit[2], [x for x in mids if x != m])
+                own = float(np.sqrt(np.mean(np.sum((_reproject(fit[0], obj[~keep], camera) - img[~keep]) ** 2,
+                                                   axis=1))))
+                spread = max(rest.values())
+                if own > max(reject_px, 3.0 * float(np.median(list(rest.values())))) and spread < best:
+                    best, drop, refit = spread, m, fit
+            if drop is None or best >= per[worst]:
+                break
+        k = mids.index(drop)
+        rejected.append(drop)
+        mids.pop(k)
+        obj = np.delete(obj, slice(4 * k, 4 * k + 4), axis=0)
+        img = np.delete(img, slice(4 * k, 4 * k + 4), axis=0)
+        T, A, r = refit if refit is not None else refine_pose(obj, img, camera, T)
     n_res = r.size
     s2 = max(float(np.sum(r * r)) / max(n_res - 6, 1), sigma_floor_px ** 2)
     cov = np.linalg.pinv(A) * s2

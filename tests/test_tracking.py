@@ -124,3 +124,23 @@ def test_compiled_pose_lm_matches_numpy(rng):
     np.testing.assert_allclose(fast[1], slow[1], rtol=1e-9)
     np.testing.assert_allclose(fast[2], slow[2], atol=1e-9)
     assert np.linalg.norm(fast[0][:3, 3] - T[:3, 3]) < 1e-3      # from 10 mm off to the noise level
+
+
+def test_two_markers_that_disagree_are_both_rejected(scene, rng):
+    # an occluder across two markers: their corners move together, so the median no longer tells them apart
+    from estimator.pnp import estimate_pose
+
+    mm, cam, frames = scene
+    _, truth = frames[0]
+    T = np.array(truth["T_cam_ram"])
+    ids = np.array(sorted(int(k) for k in truth["corners_px"]))
+    assert len(ids) >= 5
+    exact = np.stack([cam.project(mm.corners_m[int(i)] @ T[:3, :3].T + T[:3, 3]) for i in ids])
+    assert estimate_pose(ids, exact, mm.corners_m, cam).rejected_ids == ()
+    corners = exact + rng.normal(0, 0.03, exact.shape)
+    bad = ids[:2]
+    corners[0] += [0.8, -0.5]
+    corners[1] += [-0.6, 0.7]
+    pose = estimate_pose(ids, corners, mm.corners_m, cam)
+    assert set(pose.rejected_ids) == set(int(b) for b in bad)
+    assert np.linalg.norm(pose.T_cam_map[:3, 3] - T[:3, 3]) * 1000 < 0.3
