@@ -59,5 +59,23 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def run() -> None:
+    """Console entry point: ``main``, then a quick exit.
+
+    Every command has written and closed its outputs when ``main`` returns, so the interpreter's teardown
+    (finalising numba's and OpenCV's modules, about 0.1 s) is skipped; standard streams are flushed first.
+    Errors that escape ``main`` (a bug's traceback) take the normal exit.
+    """
+    import os
+
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):      # a closed pipe (``| head``): nothing more to say
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

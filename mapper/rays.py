@@ -15,16 +15,22 @@ TILE_PX = 32
 
 
 def _undistort_pixels(camera: Camera, uv: np.ndarray) -> np.ndarray:
-    """``camera.unproject(uv)``, started from OpenCV's approximate undistortion: two Newton steps to 1e-14
-    instead of four or five from the distorted point (undistorting is most of a tile's cost)."""
+    """``camera.unproject(uv)``: compiled when numba is there (``undistort_kernel``); else the numpy Newton
+    started from OpenCV's approximate undistortion (two steps to 1e-14 instead of four or five)."""
     import cv2
 
     from .projection import pixels_to_normalized, undistort_normalized
+    from .undistort_kernel import undistort_kernel
 
+    xy_d = pixels_to_normalized(uv, camera.K)
+    if undistort_kernel is not None:
+        out = np.empty_like(xy_d)
+        undistort_kernel(np.ascontiguousarray(xy_d), camera.dist14, 30, 1e-14, out)
+        return out
     start = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.dist).reshape(-1, 2)
     if not np.all(np.isfinite(start)):
         start = None
-    return undistort_normalized(pixels_to_normalized(uv, camera.K), camera.dist14, start=start)
+    return undistort_normalized(xy_d, camera.dist14, start=start)
 
 
 class LazyRays:

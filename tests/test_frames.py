@@ -108,7 +108,13 @@ def test_other_codecs_read_the_usual_way():
     assert n == m > 0
 
 
-def test_lazy_rays_equal_the_full_ray_map_where_filled():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_lazy_rays_equal_the_full_ray_map_where_filled(monkeypatch, compiled):
+    import mapper.undistort_kernel as kern
+
+    assert kern.undistort_kernel is not None, "numba is a dependency: reinstall"
+    if not compiled:
+        monkeypatch.setattr(kern, "undistort_kernel", None)
     cam = thesis_webcam()
     full = RayMap.of(cam, jacobians=False)
     lazy = LazyRays(cam)

@@ -1,0 +1,69 @@
+"""Newton undistortion of many pixels as one compiled loop (numba), for the lazily filled ray map.
+
+Same iteration, tolerance and failure test as ``projection.undistort_normalized`` (the reference, tested to
+agree to 1e-15): per point, Newton on the distortion model from the distorted point, stopped when the step is
+under ``tol``, NaN where the model does not invert. Why compiled: a new part of the image means tens of
+thousands of pixels, and the numpy version spends its time on temporaries (about 0.5 us a pixel against
+0.05 us here). Used when numba is installed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:          # rays.py falls back to the numpy reference
+    numba = None
+
+
+def _distort_one(x, y, d):
+    """Distorted (xd, yd) of one undistorted normalized point and the 2x2 Jacobian, as a tuple."""
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], \
+        d[10], d[11]
+    r2 = x * x + y * y
+    a = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    b = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    R = a / b
+    xd = x * R + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) + r2 * (s1 + s2 * r2)
+    yd = y * R + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y + r2 * (s3 + s4 * r2)
+    da = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    db = k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2)
+    dR = (da * b - a * db) / (b * b)
+    tx = s1 + 2.0 * s2 * r2
+    ty = s3 + 2.0 * s4 * r2
+    j00 = R + 2.0 * x * x * dR + 2.0 * p1 * y + 6.0 * p2 * x + 2.0 * x * tx
+    j01 = 2.0 * x * y * dR + 2.0 * p1 * x + 2.0 * p2 * y + 2.0 * y * tx
+    j10 = 2.0 * x * y * dR + 2.0 * p1 * x + 2.0 * p2 * y + 2.0 * x * ty
+    j11 = R + 2.0 * y * y * dR + 6.0 * p1 * y + 2.0 * p2 * x + 2.0 * y * ty
+    return xd, yd, j00, j01, j10, j11
+
+
+def _undistort(xy_d, d, iterations, tol, out):
+    """out (n,2) <- undistorted normalized points of xy_d (n,2); NaN where Newton does not land."""
+    for i in range(xy_d.shape[0]):
+        ud, vd = xy_d[i, 0], xy_d[i, 1]
+        x, y = ud, vd
+        for _ in range(iterations):
+            fx, fy, a, b, c, e = _distort_one(x, y, d)
+            det = a * e - b * c
+            sx = (e * (fx - ud) - b * (fy - vd)) / det
+            sy = (a * (fy - vd) - c * (fx - ud)) / det
+            x -= sx
+            y -= sy
+            if not (abs(sx) >= tol or abs(sy) >= tol):      # also stops on NaN
+                break
+        fx, fy, a, b, c, e = _distort_one(x, y, d)
+        if not math.hypot(fx - ud, fy - vd) <= 1e-9:
+            x, y = math.nan, math.nan
+        out[i, 0] = x
+        out[i, 1] = y
+
+
+if numba is not None:
+    _distort_one = numba.njit(cache=True, nogil=True, inline="always")(_distort_one)
+    undistort_kernel = numba.njit(cache=True, nogil=True)(_undistort)
+else:
+    undistort_kernel = None
