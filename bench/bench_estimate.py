@@ -73,6 +73,95 @@ def score(poses, truth_frames, mm, truth, sig=None, times=None):
     return out
 
 
+def profile(video, mm, cam) -> dict:
+    """Where a frame's time goes: cumulative ms a frame of the main steps, under cProfile (which inflates
+    the Python-level parts a little)."""
+    import cProfile
+    import pstats
+
+    from estimator.tracker import Tracker
+
+    frames = list(frames_of(video))
+    tr = Tracker(mm, cam)
+    tr.track(0, frames[0])
+    tr = Tracker(mm, cam)
+    prof = cProfile.Profile()
+    prof.enable()
+    for k, g in enumerate(frames):
+        tr.track(k, g)
+    prof.disable()
+    wanted = {"track": "whole frame", "_kernel": "edge fits (compiled)", "_frame_band": "band selection (compiled)",
+              "refine": "corner refinement, all of it", "from_prediction": "prediction and code check",
+              "detect": "ArUco detection (when the prediction fails)", "estimate_pose": "pose, rejection, covariance",
+              "ensure": "rays of new image tiles"}
+    out: dict[str, float] = {}
+    for (file, _, name), (_, _, _, cum, _) in pstats.Stats(prof).stats.items():
+        if name in wanted and (name != "refine" or file.endswith("corners.py")):
+            out[wanted[name]] = out.get(wanted[name], 0.0) + cum * 1000 / len(frames)
+    return out
+
+
+def occluders(n_frames: int = 60) -> dict:
+    """Stations with a random bar or blob across the target in half the frames (rendered in-process): the
+    worst frames show whether markers the occluder corrupts get rejected."""
+    from estimator.baseline import opencv_track
+    from estimator.tracker import Tracker
+    from mapper.camera import thesis_webcam
+    from mapper.simulate import SimConfig, Simulator
+    from mapper.target import TargetModel
+    from ramdesign.config import DesignConfig
+
+    cfg = DesignConfig().validate()
+    model = TargetModel.from_map(cfg, cfg.design_map())
+    cam = thesis_webcam()
+    sim = Simulator(model, cam, SimConfig(trajectory="stations", n_stations=3, frames=n_frames, seed=7,
+                                          occluder_prob=0.5))
+    frames = [sim.frame(k) for k in range(len(sim))]
+    mm = model.true_map()
+    c = mm.all_corners_m().mean(axis=0)
+
+    def errors(poses):
+        out = []
+        for T, (_, t) in zip(poses, frames):
+            Tt = np.array(t["T_cam_ram"])
+            out.append(np.nan if T is None else
+                       float(np.linalg.norm((T[:3, :3] @ c + T[:3, 3]) - (Tt[:3, :3] @ c + Tt[:3, 3])) * 1000))
+        return np.array(out)
+
+    res = {}
+    for name, predict in (("ours", True), ("ours_detecting_every_frame", False)):
+        tr = Tracker(mm, cam, predict=predict)
+        poses = [(r.pose.T_cam_map if r.pose else None) for r in (tr.track(k, img) for k, (img, _) in
+                                                                  enumerate(frames))]
+        e = errors(poses)
+        res[name] = {"median_mm": float(np.nanmedian(e)), "max_mm": float(np.nanmax(e)),
+                     "frames_without_pose": int(np.isnan(e).sum())}
+    e = errors(opencv_track((img for img, _ in frames), mm, cam)[0])
+    res["baseline_opencv"] = {"median_mm": float(np.nanmedian(e)), "max_mm": float(np.nanmax(e)),
+                              "frames_without_pose": int(np.isnan(e).sum())}
+    return res
+
+
+def whole_command(sim: Path, repeats: int) -> dict:
+    """Seconds for ``ram estimate`` and for the plain OpenCV script on one video, as a user runs them: medians
+    over alternating runs, because the machine's speed drifts over seconds."""
+    args_io = [str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera", str(sim / "camera.yml")]
+    runs = {"ram_estimate": [], "opencv_script": []}
+    for _ in range(repeats):
+        t = time.perf_counter()
+        subprocess.run([*RAM, "estimate", *args_io, "--out", str(OUT / "poses_cmd.csv"), "--force", "--quiet"],
+                       check=True)
+        runs["ram_estimate"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        subprocess.run([sys.executable, str(ROOT / "bench" / "opencv_estimate.py"), *args_io, "--out",
+                        str(OUT / "poses_cmd_opencv.csv")], check=True)
+        runs["opencv_script"].append(time.perf_counter() - t)
+    out = {k: float(np.median(v)) for k, v in runs.items()}
+    out["ratio_opencv_over_ours"] = out["opencv_script"] / out["ram_estimate"]
+    out["runs"] = runs
+    return out
+
+
 def main():
     import cv2
 
@@ -120,20 +209,11 @@ def main():
     # (sim_orbit450 is seed 0: the same fabricated target as these stations, --target-seed 0)
     # the whole command, as a user runs it, against the plain OpenCV script on the same video; alternated,
     # because the machine's speed drifts over seconds
-    args_io = [str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera", str(sim / "camera.yml")]
-    runs = {"ram_estimate": [], "opencv_script": []}
-    for _ in range(5):
-        t = time.perf_counter()
-        subprocess.run([*RAM, "estimate", *args_io, "--out", str(OUT / "poses_stations.csv"), "--force", "--quiet"],
-                       check=True)
-        runs["ram_estimate"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        subprocess.run([sys.executable, str(ROOT / "bench" / "opencv_estimate.py"), *args_io, "--out",
-                        str(OUT / "poses_stations_opencv.csv")], check=True)
-        runs["opencv_script"].append(time.perf_counter() - t)
-    res["command_s"] = {k: float(np.median(v)) for k, v in runs.items()}
-    res["command_s"]["runs"] = runs
-    res["command_s"]["ratio_opencv_over_ours"] = res["command_s"]["opencv_script"] / res["command_s"]["ram_estimate"]
+    res["profile_ms_per_frame"] = profile(sim / "video.avi", true_map, cam)
+    res["occluders"] = occluders()
+    res["command_s"] = whole_command(sim, 5)
+    # a longer video (the 450-frame orbit, moving): start-up weighs less, the per-frame speed more
+    res["command_s_orbit450"] = whole_command(OUT / "sim_orbit450", 3)
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

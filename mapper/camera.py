@@ -45,10 +45,13 @@ class Camera:
             raise ValueError(problem)
         object.__setattr__(self, "K", np.asarray(self.K, float).copy())
         object.__setattr__(self, "dist", np.asarray(self.dist, float).ravel().copy())
+        # padded once: the tracker asks for it a few times a frame, and padding checks every coefficient
+        object.__setattr__(self, "_dist14", projection.full_dist(self.dist))
 
     @property
     def dist14(self) -> np.ndarray:
-        return projection.full_dist(self.dist)
+        """The 14-coefficient form ``projection`` works with (a copy)."""
+        return self._dist14.copy()
 
     @property
     def fx(self) -> float:

@@ -28,7 +28,7 @@ from ramdesign.marker_image import marker_cells
 
 from .camera import Camera
 from .edgefit_kernel import band_kernel
-from .rays import LazyRays
+from .rays import LazyRays, undistort_pixels
 from .render import RayMap
 
 INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
@@ -76,7 +76,7 @@ class EdgeRefiner:
         # undistorted-pixel coordinates of the corners
         lines = None
         for _ in range(passes):
-            xu = self.camera.unproject(corners) * fx                     # (n,4,2)
+            xu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx     # (n,4,2)
             if lines is None:
                 p0, p1 = xu, np.roll(xu, -1, axis=1)
                 lines = _line_through(p0, p1)                            # (n,4,3): nx, ny, rho; n outward

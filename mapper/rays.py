@@ -14,9 +14,10 @@ from .camera import Camera
 TILE_PX = 32
 
 
-def _undistort_pixels(camera: Camera, uv: np.ndarray) -> np.ndarray:
-    """``camera.unproject(uv)``: compiled when numba is there (``undistort_kernel``); else the numpy Newton
-    started from OpenCV's approximate undistortion (two steps to 1e-14 instead of four or five)."""
+def undistort_pixels(camera: Camera, uv: np.ndarray) -> np.ndarray:
+    """``camera.unproject(uv)`` for (n,2) pixels: compiled when numba is there (``undistort_kernel``); else
+    the numpy Newton started from OpenCV's approximate undistortion (two steps to 1e-14 instead of four or
+    five)."""
     import cv2
 
     from .projection import pixels_to_normalized, undistort_normalized
@@ -64,7 +65,7 @@ class LazyRays:
         cols = (todo[:, 1, None, None] * TILE_PX + u[None]).ravel()
         inside = (rows < H) & (cols < W)
         rows, cols = rows[inside], cols[inside]
-        xy = _undistort_pixels(self.camera, np.stack([cols, rows], axis=1).astype(float))
+        xy = undistort_pixels(self.camera, np.stack([cols, rows], axis=1).astype(float))
         self.x[rows, cols] = xy[:, 0]
         self.y[rows, cols] = xy[:, 1]
         self._done[todo[:, 0], todo[:, 1]] = True
