@@ -63,6 +63,11 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
         truth_T = {int(f["frame"]): np.array(f["T_cam_ram"]) for f in tj.get("frames", [])}
         if not truth_T:
             raise UserError(f"{truth}: no frames with T_cam_ram: give the truth.json of ram simulate")
+        if map_path is not None:
+            # a measured map has its own frame (aligned to the design, not to the fabricated target): compare
+            # in it, through the rigid fit of its corners onto the true ones
+            T_ram_map = _align_map(Path(map_path), tj, truth)
+            truth_T = {f: T @ T_ram_map for f, T in truth_T.items()}
     if report is not None:
         check_output_dir(Path(report), force=force, flag="--report ")
     if stations == "auto":
@@ -101,6 +106,19 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
             (tmp / "check.json").write_text(json.dumps(out, indent=2) + "\n")
             _plots(tmp, out, t, runs)
     return out
+
+
+def _align_map(map_path: Path, truth_json: dict, truth_path: Path) -> np.ndarray:
+    """T_ram_map: the true target frame from the map's, by a rigid fit of the corners both have."""
+    from ramdesign.markermap import MarkerMap
+    from ramdesign.transforms import rigid_fit
+
+    true = {int(k): np.asarray(v, float) for k, v in truth_json.get("markers", {}).items()}
+    mm = MarkerMap.load(map_path)
+    common = [i for i in mm.ids if i in true]
+    if len(common) < 2:
+        raise UserError(f"{map_path} and {truth_path} share fewer than two markers: give the map of this target")
+    return rigid_fit(np.vstack([mm.corners_m[i] for i in common]), np.vstack([true[i] for i in common]))
 
 
 def _occlusion(out, runs, frames, truth_T, input_spec, map_path, camera_path, quiet) -> dict:

@@ -41,7 +41,9 @@ def register(sub) -> None:
     p.add_argument("--occlusion", action="store_true",
                    help="estimate each station again from 1..N of its markers (needs --input, --map, --camera)")
     p.add_argument("--input", help="with --occlusion: the video the poses came from")
-    p.add_argument("--map", type=Path, help="with --occlusion: the map")
+    p.add_argument("--map", type=Path, help="the map the poses were tracked with: with --truth, the truth is "
+                                            "compared in the map's frame (rigid fit of its corners); with "
+                                            "--occlusion, the map to estimate with")
     p.add_argument("--camera", type=Path, help="with --occlusion: the camera file")
     p.add_argument("--force", action="store_true")
     p.add_argument("--quiet", action="store_true")

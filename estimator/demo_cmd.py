@@ -102,7 +102,8 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
         _say("[6/6] ram check and the report")
         from .check_cmd import run_check
 
-        run_check(tmp / "poses.csv", truth=tmp / "stations" / "truth.json", report=tmp / "check_report", quiet=True)
+        run_check(tmp / "poses.csv", truth=tmp / "stations" / "truth.json", report=tmp / "check_report", quiet=True,
+                  map_path=tmp / "map.yml")
         summary = {
             "map": {"ours": {"rms_mm": m_ours["rms_mm"], "scale_ppm": m_ours["scale_ppm"], "time_s": map_s},
                     "opencv": {"rms_mm": m_base["rms_mm"], "scale_ppm": m_base["scale_ppm"], "time_s": base_map_s}},

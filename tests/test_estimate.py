@@ -78,6 +78,30 @@ def test_check_reports_stations_against_truth(stations, tmp_path):
     assert "P1" in res.stderr and "AP_mm" in res.stderr
 
 
+def test_check_compares_truth_in_the_maps_own_frame(stations, tmp_path):
+    # a measured map sits in its own frame (aligned to the design): 5 mm and a degree away from the truth's
+    from ramdesign.transforms import T_from_rt, transform_points
+
+    sim = stations / "sim"
+    true_map = MarkerMap.load(sim / "truth_map.yml")
+    T_off = T_from_rt(np.r_[np.radians([1.0, 0.0, 0.5]), [0.005, -0.002, 0.001]])
+    moved = MarkerMap(dictionary=true_map.dictionary,
+                      corners_m={i: transform_points(T_off, c) for i, c in true_map.corners_m.items()})
+    moved.save(tmp_path / "moved.yml")
+    res = subprocess.run([*RAM, "estimate", str(sim / "video.avi"), "--map", str(tmp_path / "moved.yml"), "--camera",
+                          str(sim / "camera.yml"), "--out", str(tmp_path / "poses.csv"), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    ap = {}
+    for name, extra in (("direct", []), ("aligned", ["--map", str(tmp_path / "moved.yml")])):
+        res = subprocess.run([*RAM, "check", str(tmp_path / "poses.csv"), "--truth", str(sim / "truth.json"),
+                              "--report", str(tmp_path / name), *extra], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        out = json.loads((tmp_path / name / "check.json").read_text())
+        ap[name] = max(s["accuracy"]["AP_mm"] for s in out["stations"])
+    assert ap["direct"] > 2.0 and ap["aligned"] < 0.15, ap
+
+
 def test_iso9283_repeatability_formula():
     from estimator.accuracy import station_stats
 
