@@ -136,7 +136,8 @@ def _frame_band(rx, ry, gray, fx, corners, corners_u, lines, inner, ok, min_modu
         first = n_out
         for k in range(4):
             kn = (k + 1) % 4
-            lengths[k] = math.hypot(corners_u[i, kn, 0] - corners_u[i, k, 0], corners_u[i, kn, 1] - corners_u[i, k, 1])
+            lengths[k] = math.hypot(corners_u[i, kn, 0] - corners_u[i, k, 0],
+                                    corners_u[i, kn, 1] - corners_u[i, k, 1])
         good = True
         for k in range(4):
             kn = (k + 1) % 4

@@ -1,6 +1,7 @@
 """The mapper end to end: synthetic video with exact truth, real detections (TagSLAM), bad input."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -236,7 +237,15 @@ def test_interrupted_map_leaves_nothing(simulated, tmp_path):
     out = tmp_path / "map.yml"
     proc = subprocess.Popen([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"),
                              "--marker-mm", "88", "--out", str(out)], stderr=subprocess.PIPE, text=True)
-    time.sleep(2.5)          # imports and the ray map take about 2 s: it is detecting now
+    # press Ctrl-C once the first batch of frames is through the worker processes (read char by char: the
+    # progress bar ends its lines with \r); earlier, the signal can land in the fork that starts the workers
+    seen, t0 = "", time.monotonic()
+    while not re.search(r"detecting:.*\b([1-9]\d*)/\d+", seen) and time.monotonic() - t0 < 60:
+        ch = proc.stderr.read(1)
+        if not ch:
+            break
+        seen += ch
+    assert "detecting" in seen, seen
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
