@@ -121,6 +121,7 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     header = COLUMNS + (TCP_COLUMNS if T_out is not None else [])
     stats: dict[int, list[float]] = {m: [] for m in mm.ids}
     n_pose = 0
+    n_predicted = 0
     rows = 0
     buf = io.StringIO() if not to_stdout else None
     writer = csv.writer(sys.stdout if to_stdout else buf, lineterminator="\n")
@@ -133,6 +134,7 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
             rows += 1
             if to_stdout:
                 sys.stdout.flush()
+            n_predicted += bool(res.predicted)
             if res.pose is not None:
                 n_pose += 1
                 for m, v in res.pose.per_marker_rms_px.items():
@@ -141,6 +143,8 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     finally:
         bar.close()
     summary = {"frames": rows, "frames_with_pose": n_pose,
+               # markers taken where the last poses predicted them (checked by their codes), no detection
+               "frames_tracked_by_prediction": n_predicted,
                "markers": {str(m): {"frames": len(v), "median_rms_px": float(np.median(v)) if v else None,
                                     "p95_rms_px": float(np.percentile(v, 95)) if v else None}
                            for m, v in stats.items()}}

@@ -62,6 +62,9 @@ def test_poses_csv_columns_and_accuracy(stations):
     assert np.median(pos_err) < 0.3, np.median(pos_err)
     assert np.median(rot_err) < 0.02, np.median(rot_err)
     assert np.mean(cover) > 0.7
+    side = json.loads((stations / "poses.json").read_text())
+    # 3 stations of 8 frames: each station's first frame (and at most its second) must be detected
+    assert side["frames_tracked_by_prediction"] >= len(rows) - 2 * 3, side["frames_tracked_by_prediction"]
 
 
 def test_check_reports_stations_against_truth(stations, tmp_path):
