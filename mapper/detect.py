@@ -4,6 +4,8 @@ the cores, streaming (frames go to the workers in small batches, so memory does 
 
 from __future__ import annotations
 
+import contextlib
+
 import os
 import sys
 from dataclasses import dataclass
@@ -76,6 +78,21 @@ def _work(batch):
     return [detect_one(k, g, det, refiner, valid) for k, g in batch]
 
 
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Block SIGINT in this thread for the duration (POSIX); a Ctrl-C meanwhile is delivered on leaving."""
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,
                valid_ids: set[int] | None = None, refine: bool = True, progress: bool = True,
                refiner: EdgeRefiner | None = None, start_method: str = "forkserver") -> list[FrameDetections]:
@@ -108,7 +125,11 @@ def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary
             ctx = mp.get_context(start_method)
             if start_method == "forkserver":
                 ctx.set_forkserver_preload(["mapper.detect"])
-            with ctx.Pool(workers, initializer=_init_worker, initargs=(dictionary, refiner, valid_ids)) as pool:
+            with _sigint_deferred():
+                # a Ctrl-C during the fork would be swallowed by the fork hooks (logging's, say): hold it until
+                # the workers exist, then it interrupts as usual
+                pool = ctx.Pool(workers, initializer=_init_worker, initargs=(dictionary, refiner, valid_ids))
+            with pool:
                 pending = []
                 batch = []
                 for item in source:
