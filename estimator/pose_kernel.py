@@ -1,10 +1,11 @@
 """The pose Levenberg-Marquardt of ``pnp.refine_pose`` as one compiled loop (numba), for speed.
 
 Same model, weights and steps as the numpy version in ``pnp`` (tested to agree): Huber-weighted
-reprojection residuals of map points through the pinhole + OpenCV distortion model (``mapper.projection``),
-rotation updated on the left, R <- exp(dr) R. Why compiled: a frame has a few dozen corners, so each numpy
-step is a few microseconds of arithmetic under tens of microseconds of call overhead, about 1 ms a frame
-in all; the loop takes a few hundredths of that. Used when numba is installed.
+reprojection residuals of map points through the pinhole + OpenCV distortion model (compiled once, in
+``mapper.undistort_kernel.distort_one``), rotation updated on the left, R <- exp(dr) R. Why compiled: a
+frame has a few dozen corners, so each numpy step is a few microseconds of arithmetic under tens of
+microseconds of call overhead, about 1 ms a frame in all; the loop takes a few hundredths of that. Used
+when numba is installed.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from mapper.undistort_kernel import distort_one
 
 try:
     import numba
@@ -21,27 +24,11 @@ except ImportError:          # pnp.py's numpy implementation is used instead
 
 def _project_one(p, K, d, uv, Jp):
     """Pixel of camera-frame point p into uv (2,), and d uv / d p into Jp (2,3)."""
-    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], \
-        d[10], d[11]
     iz = 1.0 / p[2]
     x, y = p[0] * iz, p[1] * iz
-    r2 = x * x + y * y
-    a = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    b = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
-    R = a / b
-    xd = x * R + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) + r2 * (s1 + s2 * r2)
-    yd = y * R + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y + r2 * (s3 + s4 * r2)
+    xd, yd, j00, j01, j10, j11 = distort_one(x, y, d)
     uv[0] = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
     uv[1] = K[1, 1] * yd + K[1, 2]
-    da = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    db = k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2)
-    dR = (da * b - a * db) / (b * b)
-    tx = s1 + 2.0 * s2 * r2
-    ty = s3 + 2.0 * s4 * r2
-    j00 = R + 2.0 * x * x * dR + 2.0 * p1 * y + 6.0 * p2 * x + 2.0 * x * tx
-    j01 = 2.0 * x * y * dR + 2.0 * p1 * x + 2.0 * p2 * y + 2.0 * y * tx
-    j10 = 2.0 * x * y * dR + 2.0 * p1 * x + 2.0 * p2 * y + 2.0 * x * ty
-    j11 = R + 2.0 * y * y * dR + 6.0 * p1 * y + 2.0 * p2 * x + 2.0 * y * ty
     # pixels <- distorted (K's 2x2) <- undistorted (j) <- point (d xy / d p)
     m00 = K[0, 0] * j00 + K[0, 1] * j10
     m01 = K[0, 0] * j01 + K[0, 1] * j11

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapper.camera import Camera
-from mapper.corners import EdgeRefiner
+from mapper.corners import MIN_MODULE_PX, EdgeRefiner
 from mapper.detect import make_detector
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.markermap import MarkerMap
@@ -98,8 +98,6 @@ class Tracker:
 
     def from_prediction(self, gray: np.ndarray, T_pred: np.ndarray):
         """(ids, corners) of the markers whose codes show where ``T_pred`` puts them, or None when too few."""
-        from mapper.corners import MIN_MODULE_PX
-
         idx, uv = visible(self.grid, T_pred, self.camera, MIN_MODULE_PX)
         if len(idx) == 0:
             return None

@@ -18,8 +18,6 @@ def undistort_pixels(camera: Camera, uv: np.ndarray) -> np.ndarray:
     """``camera.unproject(uv)`` for (n,2) pixels: compiled when numba is there (``undistort_kernel``); else
     the numpy Newton started from OpenCV's approximate undistortion (two steps to 1e-14 instead of four or
     five)."""
-    import cv2
-
     from .projection import pixels_to_normalized, undistort_normalized
     from .undistort_kernel import undistort_kernel
 
@@ -28,6 +26,8 @@ def undistort_pixels(camera: Camera, uv: np.ndarray) -> np.ndarray:
         out = np.empty_like(xy_d)
         undistort_kernel(np.ascontiguousarray(xy_d), camera.dist14, 30, 1e-14, out)
         return out
+    import cv2
+
     start = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.dist).reshape(-1, 2)
     if not np.all(np.isfinite(start)):
         start = None

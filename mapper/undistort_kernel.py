@@ -19,8 +19,10 @@ except ImportError:          # rays.py falls back to the numpy reference
     numba = None
 
 
-def _distort_one(x, y, d):
-    """Distorted (xd, yd) of one undistorted normalized point and the 2x2 Jacobian, as a tuple."""
+def distort_one(x, y, d):
+    """Distorted (xd, yd) of one undistorted normalized point and the 2x2 Jacobian, as a tuple: the compiled
+    twin of ``projection.distort``, shared by this file's kernel and ``estimator.pose_kernel``. (numba's cache
+    does not notice edits to a called function: after changing this one, clear the callers' caches.)"""
     k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], \
         d[10], d[11]
     r2 = x * x + y * y
@@ -47,7 +49,7 @@ def _undistort(xy_d, d, iterations, tol, out):
         ud, vd = xy_d[i, 0], xy_d[i, 1]
         x, y = ud, vd
         for _ in range(iterations):
-            fx, fy, a, b, c, e = _distort_one(x, y, d)
+            fx, fy, a, b, c, e = distort_one(x, y, d)
             det = a * e - b * c
             sx = (e * (fx - ud) - b * (fy - vd)) / det
             sy = (a * (fy - vd) - c * (fx - ud)) / det
@@ -55,7 +57,7 @@ def _undistort(xy_d, d, iterations, tol, out):
             y -= sy
             if not (abs(sx) >= tol or abs(sy) >= tol):      # also stops on NaN
                 break
-        fx, fy, a, b, c, e = _distort_one(x, y, d)
+        fx, fy, a, b, c, e = distort_one(x, y, d)
         if not math.hypot(fx - ud, fy - vd) <= 1e-9:
             x, y = math.nan, math.nan
         out[i, 0] = x
@@ -63,7 +65,7 @@ def _undistort(xy_d, d, iterations, tol, out):
 
 
 if numba is not None:
-    _distort_one = numba.njit(cache=True, nogil=True, inline="always")(_distort_one)
+    distort_one = numba.njit(cache=True, nogil=True, inline="always")(distort_one)
     undistort_kernel = numba.njit(cache=True, nogil=True)(_undistort)
 else:
     undistort_kernel = None
