@@ -30,8 +30,8 @@ def main():
     import cv2
 
     from mapper.camera import Camera
-    from mapper.corners import EdgeRefiner
-    from mapper.detect import make_detector
+    from mapper.detection.corners import EdgeRefiner
+    from mapper.detection.detect import make_detector
     from ramdesign.dictionaries import resolve_dictionary
 
     ap = argparse.ArgumentParser()

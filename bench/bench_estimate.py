@@ -107,8 +107,8 @@ def occluders(n_frames: int = 60) -> dict:
     from estimator.baseline import opencv_track
     from estimator.tracker import Tracker
     from mapper.camera import thesis_webcam
-    from mapper.simulate import SimConfig, Simulator
-    from mapper.target import TargetModel
+    from mapper.sim.simulate import SimConfig, Simulator
+    from mapper.sim.target import TargetModel
     from ramdesign.config import DesignConfig
 
     cfg = DesignConfig().validate()

@@ -57,7 +57,7 @@ def simulate(name: str, design_yml: Path, args: list[str]) -> Path:
 
 
 def score(mm, truth: dict[int, np.ndarray], cov: dict | None = None) -> dict:
-    from mapper.evaluate import map_errors
+    from mapper.sim.scoring import map_errors
 
     e = map_errors(mm, truth)
     out = {k: e[k] for k in ("rms_mm", "scale_ppm", "markers")}
@@ -75,9 +75,9 @@ def score(mm, truth: dict[int, np.ndarray], cov: dict | None = None) -> dict:
 
 def run_variant(name: str, kwargs: dict, args: list[str]) -> dict:
     from mapper.camera import Camera
-    from mapper.detect import detect_all
-    from mapper.frames import open_frames
-    from mapper.mapping import MapperConfig, build_map
+    from mapper.detection.detect import detect_all
+    from mapper.detection.video import open_video
+    from mapper.solve.mapping import MapperConfig, build_map
     from ramdesign.dictionaries import resolve_dictionary
     from ramdesign.markermap import MarkerMap
 
@@ -97,7 +97,7 @@ def run_variant(name: str, kwargs: dict, args: list[str]) -> dict:
                                                                  "frames_used": side["frames_used"]}
     cam = Camera.load(sim / "camera.yml")
     t = time.perf_counter()
-    dets = detect_all(open_frames(sim / "video.avi"), cam, resolve_dictionary(dmap.dictionary), refine=False,
+    dets = detect_all(open_video(sim / "video.avi"), cam, resolve_dictionary(dmap.dictionary), refine=False,
                       progress=False)
     res = build_map(dets, cam, MapperConfig(marker_m=marker_mm / 1000, use_refined_corners=False))
     base_s = time.perf_counter() - t

@@ -25,9 +25,9 @@ def main() -> None:
     import cv2
 
     from mapper.camera import Camera, thesis_webcam
-    from mapper.render_check import edge_errors
-    from mapper.simulate import SimConfig, Simulator
-    from mapper.target import TargetModel
+    from mapper.sim.render_check import edge_errors
+    from mapper.sim.simulate import SimConfig, Simulator
+    from mapper.sim.target import TargetModel
     from ramdesign.config import DesignConfig
     from ramdesign.transforms import R_from_r
 

@@ -8,13 +8,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from ramdesign.transforms import r_from_R
+from ramdesign.transforms import nearest_rotation, r_from_R
 
 
 def mean_rotation(R: np.ndarray) -> np.ndarray:
     """Chordal mean of (n,3,3) rotations."""
-    U, _, Vt = np.linalg.svd(R.sum(axis=0))
-    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return nearest_rotation(R.sum(axis=0))
+
+
+def iso9283_rp(t: np.ndarray) -> dict:
+    """ISO 9283 position repeatability of (n,3) positions (m): l-bar (mean distance from the barycentre),
+    S_l (its sample standard deviation) and RP = l-bar + 3 S_l, in mm."""
+    l = np.linalg.norm(t - t.mean(axis=0), axis=1) * 1000.0
+    S_l = float(np.std(l, ddof=1)) if len(t) > 1 else 0.0
+    return {"l_bar_mm": float(l.mean()), "S_l_mm": S_l, "RP_mm": float(l.mean() + 3.0 * S_l)}
 
 
 def station_stats(t: np.ndarray, R: np.ndarray, *, t_true: np.ndarray | None = None,
@@ -23,13 +30,10 @@ def station_stats(t: np.ndarray, R: np.ndarray, *, t_true: np.ndarray | None = N
     n = len(t)
     bary = t.mean(axis=0)
     Rm = mean_rotation(R)
-    l = np.linalg.norm(t - bary, axis=1) * 1000.0
-    S_l = float(np.std(l, ddof=1)) if n > 1 else 0.0
     ang = np.array([np.degrees(r_from_R(Rm.T @ Ri)) for Ri in R])        # (n,3) about the mean's axes
     S_ang = np.std(ang, axis=0, ddof=1) if n > 1 else np.zeros(3)
     out = {"frames": n, "barycentre_m": bary.tolist(),
-           "repeatability": {"l_bar_mm": float(l.mean()), "S_l_mm": S_l, "RP_mm": float(l.mean() + 3.0 * S_l),
-                             "RP_rot_deg": (3.0 * S_ang).tolist(), "std_xyz_mm": (np.std(t, axis=0, ddof=1) * 1000).tolist()
+           "repeatability": {**iso9283_rp(t), "RP_rot_deg": (3.0 * S_ang).tolist(), "std_xyz_mm": (np.std(t, axis=0, ddof=1) * 1000).tolist()
                              if n > 1 else [0.0, 0.0, 0.0]}}
     if t_true is not None:
         d = (bary - t_true) * 1000.0

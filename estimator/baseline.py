@@ -43,8 +43,10 @@ def opencv_track(frames, mm: MarkerMap, cam: Camera) -> tuple[list, list[float]]
 def centroid_errors(poses, truth_frames: list[dict], mm: MarkerMap, truth: dict[int, np.ndarray]) -> dict:
     """Score poses on the target's centroid (a physical point, whatever frame the map is in) against the
     simulator's truth, per frame and per station; rotation after aligning the map to the truth."""
-    from mapper.evaluate import map_errors
+    from mapper.sim.scoring import map_errors
     from ramdesign.transforms import r_from_R
+
+    from estimator.accuracy import iso9283_rp
 
     R_fit = map_errors(mm, truth)["R_truth_map"]
     c_map = mm.all_corners_m().mean(axis=0)
@@ -59,11 +61,7 @@ def centroid_errors(poses, truth_frames: list[dict], mm: MarkerMap, truth: dict[
         rot.append(float(np.degrees(np.linalg.norm(r_from_R(Tt[:3, :3].T @ T[:3, :3] @ R_fit.T)))))
         by.setdefault(f.get("station", 0), []).append(d)
     bary = {int(s): float(np.linalg.norm(np.mean(v, axis=0)) * 1000) for s, v in by.items()}
-    rp = {}
-    for s, v in by.items():
-        v = np.array(v)
-        l = np.linalg.norm(v - v.mean(axis=0), axis=1) * 1000
-        rp[int(s)] = float(l.mean() + 3 * l.std(ddof=1)) if len(v) > 1 else 0.0
+    rp = {int(s): iso9283_rp(np.array(v))["RP_mm"] for s, v in by.items()}
     return {"frames_with_pose": len(per), "per_frame_mm": per, "per_frame_median_mm": float(np.median(per)),
             "per_frame_p95_mm": float(np.percentile(per, 95)), "station_barycentre_error_mm": bary,
             "max_barycentre_error_mm": max(bary.values()), "RP_mm": rp,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from pathlib import Path
@@ -11,30 +10,10 @@ import numpy as np
 
 from ramdesign.atomic import check_output_dir, staged_dir
 from ramdesign.errors import UserError
-from ramdesign.transforms import R_from_quat
+from ramdesign.provenance import provenance
 
-from .accuracy import find_stations, station_stats
-from .estimate_cmd import COLUMNS
-
-
-def read_poses(path: Path):
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path} not found: give the CSV that ram estimate wrote")
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows or any(c not in rows[0] for c in COLUMNS):
-        raise UserError(f"{path}: not a ram estimate CSV (columns {', '.join(COLUMNS)})")
-    frames = np.array([int(r["frame"]) for r in rows])
-    valid = np.array([r["tx_m"] != "" for r in rows])
-    t = np.zeros((len(rows), 3))
-    R = np.tile(np.eye(3), (len(rows), 1, 1))
-    for k, r in enumerate(rows):
-        if valid[k]:
-            t[k] = [float(r["tx_m"]), float(r["ty_m"]), float(r["tz_m"])]
-            R[k] = R_from_quat([float(r["qw"]), float(r["qx"]), float(r["qy"]), float(r["qz"])])
-    n_markers = np.array([int(r["n_markers"]) for r in rows])
-    return frames, valid, t, R, n_markers, rows
+from estimator.accuracy import find_stations, station_stats
+from estimator.poses_csv import read_poses
 
 
 def read_stations_file(path: Path) -> list[tuple[int, int]]:
@@ -56,7 +35,8 @@ def read_stations_file(path: Path) -> list[tuple[int, int]]:
 def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto", report: Path | None = None,
               force: bool = False, quiet: bool = False, occlusion: bool = False, input_spec: str | None = None,
               map_path: Path | None = None, camera_path: Path | None = None) -> dict:
-    frames, valid, t, R, n_markers, rows = read_poses(poses)
+    ps = read_poses(poses)
+    frames, valid, t, R, n_markers = ps.frames, ps.valid, ps.t, ps.R, ps.n_markers
     truth_T = None
     if truth is not None:
         tj = json.loads(Path(truth).read_text())
@@ -79,7 +59,7 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
         runs = [r for r in runs if len(r)]
     if not runs:
         raise UserError(f"{poses}: no static station found (runs of 5 or more frames that move under 5 mm)")
-    out = {"poses": str(poses), "frames": len(frames), "frames_with_pose": int(valid.sum()),
+    out = {"provenance": provenance(), "poses": str(poses), "frames": len(frames), "frames_with_pose": int(valid.sum()),
            "markers_per_frame": {"mean": float(n_markers[valid].mean()) if valid.any() else 0.0,
                                  "min": int(n_markers[valid].min()) if valid.any() else 0,
                                  "max": int(n_markers[valid].max()) if valid.any() else 0},
@@ -126,15 +106,16 @@ def _occlusion(out, runs, frames, truth_T, input_spec, map_path, camera_path, qu
     if not (input_spec and map_path and camera_path):
         raise UserError("--occlusion estimates the stations again: give --input VIDEO, --map and --camera too")
     from mapper.camera import Camera
-    from mapper.frames import open_frames
+    from mapper.detection.video import open_video
 
-    from .estimate_cmd import load_map
-    from .occlusion import occlusion_study, station_detections
-    from .tracker import Tracker
+    from ramdesign.markermap import MarkerMap
 
-    mm = load_map(Path(map_path))
+    from estimator.occlusion import occlusion_study, station_detections
+    from estimator.tracker import Tracker
+
+    mm = MarkerMap.load(Path(map_path))
     cam = Camera.load(camera_path)
-    source = open_frames(input_spec)
+    source = open_video(input_spec)
     wanted = {int(frames[k]) for run in runs for k in run}
     dets = station_detections(source, Tracker(mm, cam), wanted)
     rng = np.random.default_rng(0)

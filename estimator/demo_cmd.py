@@ -25,12 +25,12 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
     import cv2
 
     from mapper.camera import thesis_webcam
-    from mapper.detect import detect_all
-    from mapper.frames import open_frames
-    from mapper.mapping import MapperConfig, build_map
-    from mapper.simulate import SimConfig
-    from mapper.evaluate import map_errors, truth_markers
-    from mapper.simulate_cmd import run_simulate
+    from mapper.detection.detect import detect_all
+    from mapper.detection.video import open_video
+    from mapper.solve.mapping import MapperConfig, build_map
+    from mapper.sim.simulate import SimConfig
+    from mapper.sim.scoring import map_errors, truth_markers
+    from mapper.sim.simulate_cmd import run_simulate
     from ramdesign.config import DesignConfig
     from ramdesign.design_cmd import run_design
     from ramdesign.dictionaries import resolve_dictionary
@@ -52,7 +52,7 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
         cam = thesis_webcam()
         d = resolve_dictionary(cfg.dictionary)
         t = time.perf_counter()
-        from mapper.map_cmd import run_map
+        from mapper.solve.map_cmd import run_map
 
         run_map(str(tmp / "orbit" / "video.avi"), tmp / "orbit" / "camera.yml", None, cfg.dictionary,
                 out=tmp / "map.yml", design=tmp / "design" / "design.yml", report=tmp / "map_report", quiet=True)
@@ -61,7 +61,7 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
 
         ours_map = MarkerMap.load(tmp / "map.yml")
         t = time.perf_counter()
-        dets = detect_all(open_frames(tmp / "orbit" / "video.avi"), cam, d, refine=False, progress=False)
+        dets = detect_all(open_video(tmp / "orbit" / "video.avi"), cam, d, refine=False, progress=False)
         base_map = build_map(dets, cam, MapperConfig(marker_m=cfg.marker_mm / 1000, use_refined_corners=False)) \
             .marker_map(d.file_name, cfg.marker_mm / 1000)
         base_map_s = time.perf_counter() - t

@@ -50,9 +50,7 @@ def export_text(mm: MarkerMap, fmt: str) -> str:
 
 
 def run_export(map_path: Path, fmt: str, out: Path, *, force: bool = False) -> None:
-    from .estimate_cmd import load_map
-
-    mm = load_map(Path(map_path))
+    mm = MarkerMap.load(Path(map_path))
     check_output_file(Path(out), force=force)
     with staged_file(Path(out)) as tmp:
         tmp.write_text(export_text(mm, fmt))

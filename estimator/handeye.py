@@ -15,7 +15,8 @@ import numpy as np
 
 from ramdesign.atomic import write_text
 from ramdesign.errors import UserError
-from ramdesign.filestorage import open_filestorage, read_text
+from ramdesign.filestorage import filestorage_text, open_filestorage
+from ramdesign.userfiles import read_text
 from ramdesign.transforms import R_from_r, invert_T, r_from_R
 
 
@@ -28,17 +29,10 @@ class HandEye:
     sigma: dict | None = None
 
     def to_yaml(self) -> str:
-        import cv2
-
-        fs = cv2.FileStorage("handeye.yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
-        fs.write("T_base_cam", self.T_base_cam)
-        fs.write("T_flange_ram", self.T_flange_ram)
-        fs.write("residual_pos_mm", float(self.residual_pos_mm))
-        fs.write("residual_rot_deg", float(self.residual_rot_deg))
-        for k, v in (self.sigma or {}).items():
-            fs.write(k, float(v))
-        text = fs.releaseAndGetString()
-        return text.replace("%YAML 1.2", "%YAML:1.0", 1) if text.startswith("%YAML 1.2") else text
+        return filestorage_text({"T_base_cam": self.T_base_cam, "T_flange_ram": self.T_flange_ram,
+                                 "residual_pos_mm": float(self.residual_pos_mm),
+                                 "residual_rot_deg": float(self.residual_rot_deg),
+                                 **{k: float(v) for k, v in (self.sigma or {}).items()}})
 
     def save(self, path: Path) -> None:
         write_text(Path(path), self.to_yaml())
@@ -62,14 +56,14 @@ class HandEye:
 def tcp_transform(he: HandEye, tcp_offset_m: np.ndarray):
     """A function T_cam_ram -> T_base_tcp (thesis eq. 3.16); the TCP sits at ``tcp_offset_m`` in the flange
     frame, with the flange's orientation."""
-    T_ram_tcp = invert_T(he.T_flange_ram)
-    T_ft = np.eye(4)
-    T_ft[:3, 3] = tcp_offset_m
-    T_ram_tcp = T_ram_tcp @ T_ft
+    T_ram_flange = invert_T(he.T_flange_ram)
+    T_flange_tcp = np.eye(4)
+    T_flange_tcp[:3, 3] = tcp_offset_m
+    T_ram_tcp = T_ram_flange @ T_flange_tcp
 
-    def f(T_cam_ram: np.ndarray) -> np.ndarray:
+    def T_base_tcp(T_cam_ram: np.ndarray) -> np.ndarray:
         return he.T_base_cam @ T_cam_ram @ T_ram_tcp
-    return f
+    return T_base_tcp
 
 
 def solve_handeye(T_base_flange: np.ndarray, T_cam_ram: np.ndarray) -> HandEye:

@@ -12,9 +12,9 @@ import numpy as np
 from ramdesign.atomic import check_output_file
 from ramdesign.errors import UserError
 
-from .check_cmd import read_poses
-from .handeye import solve_handeye
-from .robot import ROBOTS, T_from_ur_pose
+from estimator.handeye import solve_handeye
+from estimator.poses_csv import read_poses
+from estimator.robot import ROBOTS, T_from_ur_pose
 
 JOINTS = ["j1_deg", "j2_deg", "j3_deg", "j4_deg", "j5_deg", "j6_deg"]
 TCP = ["x_m", "y_m", "z_m", "rx_rad", "ry_rad", "rz_rad"]
@@ -48,16 +48,14 @@ def read_robot(path: Path, model: str) -> dict[int, np.ndarray]:
 
 def run_handeye(poses: Path, robot_csv: Path, out: Path, *, model: str = "ur5", force: bool = False,
                 quiet: bool = False):
-    frames, valid, t, R, _, _ = read_poses(poses)
+    ps = read_poses(poses)
     robot = read_robot(robot_csv, model)
     check_output_file(Path(out), force=force)
     A, B = [], []
-    for k, f in enumerate(frames):
-        if valid[k] and int(f) in robot:
+    for k, f in enumerate(ps.frames):
+        if ps.valid[k] and int(f) in robot:
             A.append(robot[int(f)])
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R[k], t[k]
-            B.append(T)
+            B.append(ps.T_cam_map(k))
     if len(A) < 3:
         raise UserError(f"{robot_csv} and {poses} share {len(A)} frames with a target pose: at least 3 robot "
                         "poses are needed (check that both name the same frame numbers)")

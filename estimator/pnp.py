@@ -3,7 +3,8 @@ the rejection of markers that disagree, and the pose covariance.
 
 Functional core: ``refine_pose`` takes 3D map corners and their pixels and returns T_cam_map with its
 covariance. Written here rather than with cv2.solvePnPRefineLM because that gives neither per-point
-weights nor the covariance; the projection and its Jacobian are the mapper's (``mapper.projection``).
+weights nor the covariance; the projection model is the mapper's (``mapper.camera.projection``), compiled in
+``pose_kernel``.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapper.camera import Camera
-from mapper.projection import project
-from ramdesign.transforms import R_from_r, nearest_rotation
+from mapper.camera.projection import project
+from ramdesign.transforms import nearest_rotation
 
 
 @dataclass(frozen=True)
@@ -36,63 +37,20 @@ class PoseEstimate:
         return float(np.degrees(np.sqrt(np.trace(self.cov[:3, :3]) / 3.0)))
 
 
-def _residuals(T: np.ndarray, obj: np.ndarray, img: np.ndarray, K, dist, jac: bool):
-    q = obj @ T[:3, :3].T                       # R X
-    pc = q + T[:3, 3]
-    if not jac:
-        return project(pc, K, dist) - img
-    uv, Jp = project(pc, K, dist, jacobian=True)
-    skew = np.zeros((len(q), 3, 3))
-    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -q[:, 2], q[:, 1], -q[:, 0]
-    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = q[:, 2], -q[:, 1], q[:, 0]
-    J = np.concatenate([np.einsum("nab,nbc->nac", Jp, -skew), Jp], axis=-1)      # (n,2,6)
-    return uv - img, J
-
-
 def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, *, delta_px: float = 1.0,
-                iterations: int = 20, tol: float = 1e-7,
-                compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Huber-weighted LM. obj (n,3) map points (m), img (n,2) px. Returns (T_cam_map, JtJ (6,6), residuals).
+                iterations: int = 20, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Huber-weighted LM from T0, compiled (``pose_kernel``). obj (n,3) map points (m), img (n,2) px.
+    Returns (T_cam_map, JtJ (6,6) unweighted at the solution, residuals (n,2) px). Steps under ``tol``
+    (0.1 um, 1e-7 rad: far below any noise) stop it."""
+    from estimator.pose_kernel import pose_kernel
 
-    Runs compiled (``pose_kernel``) when numba is installed; this numpy loop is the reference it is tested
-    against (``compiled=False``)."""
-    from .pose_kernel import pose_kernel
-
-    K, dist = camera.K, camera.dist14
     T = T0.copy()
     T[:3, :3] = nearest_rotation(T[:3, :3])     # updates multiply R by rotations: start it on SO(3)
-    if pose_kernel is not None and compiled:
-        R, t, A, r = pose_kernel(np.ascontiguousarray(obj, float), np.ascontiguousarray(img, float), K, dist,
-                                 T[:3, :3].copy(), T[:3, 3].copy(), float(delta_px), int(iterations), float(tol))
-        T[:3, :3], T[:3, 3] = R, t
-        return T, A, r
-    lam = 1e-3
-    r, J = _residuals(T, obj, img, K, dist, True)
-    for _ in range(iterations):
-        n = np.linalg.norm(r, axis=1)
-        w = np.where(n <= delta_px, 1.0, delta_px / np.maximum(n, 1e-12))
-        Jw = J * w[:, None, None]
-        A = np.einsum("nri,nrj->ij", Jw, J)
-        g = np.einsum("nri,nr->i", Jw, r)
-        cost = float(np.sum(w[:, None] * r * r))
-        step = -np.linalg.solve(A + lam * np.diag(np.diag(A)) + 1e-12 * np.eye(6), g)
-        Tn = T.copy()
-        Tn[:3, :3] = R_from_r(step[:3]) @ T[:3, :3]
-        Tn[:3, 3] = T[:3, 3] + step[3:]
-        # the Jacobian comes with the trial point's residuals: most steps are taken, and it is then needed
-        rn, Jn = _residuals(Tn, obj, img, K, dist, True)
-        if float(np.sum(w[:, None] * rn * rn)) < cost:
-            T, r, J = Tn, rn, Jn
-            lam = max(lam * 0.3, 1e-9)
-            if np.max(np.abs(step)) < tol:          # 0.1 um, 1e-7 rad: far below any noise
-                break
-        else:
-            lam *= 10
-            if lam > 1e6:
-                break
-    A = np.einsum("nri,nrj->ij", J, J)
+    R, t, A, r = pose_kernel(np.ascontiguousarray(obj, float), np.ascontiguousarray(img, float), camera.K,
+                             camera.dist14, T[:3, :3].copy(), T[:3, 3].copy(), float(delta_px), int(iterations),
+                             float(tol))
+    T[:3, :3], T[:3, 3] = R, t
     return T, A, r
-
 
 def _per_marker_rms(r: np.ndarray, mids: list[int]) -> dict[int, float]:
     """Each marker's RMS reprojection residual, px; r holds four rows per marker in ``mids`` order."""

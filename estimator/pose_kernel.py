@@ -1,11 +1,10 @@
 """The pose Levenberg-Marquardt of ``pnp.refine_pose`` as one compiled loop (numba), for speed.
 
-Same model, weights and steps as the numpy version in ``pnp`` (tested to agree): Huber-weighted
-reprojection residuals of map points through the pinhole + OpenCV distortion model (compiled once, in
-``mapper.undistort_kernel.distort_one``), rotation updated on the left, R <- exp(dr) R. Why compiled: a
-frame has a few dozen corners, so each numpy step is a few microseconds of arithmetic under tens of
-microseconds of call overhead, about 1 ms a frame in all; the loop takes a few hundredths of that. Used
-when numba is installed.
+Huber-weighted (``mapper.solve.robust``) reprojection residuals of map points through the pinhole + OpenCV
+distortion model (compiled once, in ``mapper.camera.undistort_kernel.distort_one``), rotation updated on the
+left, R <- exp(dr) R. Why compiled: a frame has a few dozen corners, so each numpy step is a few
+microseconds of arithmetic under tens of microseconds of call overhead, about 1 ms a frame in all; the loop
+takes a few hundredths of that. ``tests/oracles.py`` holds the numpy version it is tested against.
 """
 
 from __future__ import annotations
@@ -14,12 +13,11 @@ import math
 
 import numpy as np
 
-from mapper.undistort_kernel import distort_one
-
-try:
-    import numba
-except ImportError:          # pnp.py's numpy implementation is used instead
-    numba = None
+from mapper.camera import undistort_kernel
+from mapper.camera.undistort_kernel import distort_one
+from mapper.jit import njit
+from mapper.solve import robust
+from mapper.solve.robust import huber_weight
 
 
 def _project_one(p, K, d, uv, Jp):
@@ -89,7 +87,7 @@ def _pose_lm(obj, img, K, d, R0, t0, delta_px, iterations, tol):
         cost = 0.0
         for i in range(n):
             nr = math.sqrt(r[i, 0] * r[i, 0] + r[i, 1] * r[i, 1])
-            w[i] = 1.0 if nr <= delta_px else delta_px / max(nr, 1e-12)
+            w[i] = huber_weight(nr, delta_px)
             cost += w[i] * (r[i, 0] * r[i, 0] + r[i, 1] * r[i, 1])
             for row in range(2):
                 for a in range(6):
@@ -127,10 +125,8 @@ def _pose_lm(obj, img, K, d, R0, t0, delta_px, iterations, tol):
     return R, t, A, r
 
 
-if numba is not None:
-    _project_one = numba.njit(cache=True, nogil=True)(_project_one)
-    _residuals = numba.njit(cache=True, nogil=True)(_residuals)
-    _rodrigues = numba.njit(cache=True, nogil=True)(_rodrigues)
-    pose_kernel = numba.njit(cache=True, nogil=True)(_pose_lm)
-else:
-    pose_kernel = None
+DEPS = (undistort_kernel, robust)
+_project_one = njit(_project_one, deps=DEPS)
+_residuals = njit(_residuals, deps=DEPS)
+_rodrigues = njit(_rodrigues)
+pose_kernel = njit(_pose_lm, deps=DEPS)

@@ -9,14 +9,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapper.camera import Camera
-from mapper.corners import MIN_MODULE_PX, EdgeRefiner
-from mapper.detect import make_detector
+from mapper.detection.corners import MIN_MODULE_PX, EdgeRefiner
+from mapper.detection.detect import make_detector
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import transform_points
 
-from .pnp import PoseEstimate, estimate_pose
-from .prediction import MAX_VIEW_ANGLE_DEG, MarkerGrid, codes_match, predicted_poses, view_angles_deg, visible
+from estimator.pnp import PoseEstimate, estimate_pose
+from estimator.prediction import MAX_VIEW_ANGLE_DEG, MarkerGrid, codes_match, predicted_poses, view_angles_deg, visible
 
 REPASS_MODULES = 0.1     # a refined corner this far (in modules) from its start: place the edge windows again
 RETRY_EVERY = 8          # after three predictions in a row failed (hand-held jerks), try one frame in this many
@@ -55,7 +55,7 @@ class Tracker:
         self.predict = predict and refine
         self._misses = 0                  # predictions that failed in a row
         self._last_rms_px = 0.0
-        self.grid = MarkerGrid.of(mm, self.refiner._cells) if self.refiner is not None else None
+        self.grid = MarkerGrid.of(mm, self.refiner.cells) if self.refiner is not None else None
         self._row = {int(i): r for r, i in enumerate(self.grid.ids)} if self.grid is not None else {}
 
     def _roi(self):

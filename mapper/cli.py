@@ -118,8 +118,8 @@ def register(sub) -> None:
 
 
 def run_board(args) -> int:
-    from .board import BoardConfig
-    from .calibrate_cmd import run_board as work
+    from mapper.calibration.board import BoardConfig
+    from mapper.calibration.calibrate_cmd import run_board as work
 
     cfg = BoardConfig(args.squares[0], args.squares[1], args.square_mm, args.marker_mm, args.dictionary,
                       args.legacy_pattern)
@@ -130,8 +130,8 @@ def run_board(args) -> int:
 def run_calibrate(args) -> int:
     from ramdesign.errors import UserError
 
-    from .board import BoardConfig
-    from .calibrate_cmd import run_calibrate as work
+    from mapper.calibration.board import BoardConfig
+    from mapper.calibration.calibrate_cmd import run_calibrate as work
 
     if args.board is not None:
         board = BoardConfig.load(args.board)
@@ -146,7 +146,7 @@ def run_calibrate(args) -> int:
 
 
 def run_map(args) -> int:
-    from .map_cmd import run_map as work
+    from mapper.solve.map_cmd import run_map as work
 
     work(args.input, args.camera, args.marker_mm, args.dictionary, out=args.out, design=args.design,
          refine_intrinsics=args.refine_intrinsics, report=args.report, force=args.force, quiet=args.quiet,
@@ -155,8 +155,8 @@ def run_map(args) -> int:
 
 
 def run(args) -> int:
-    from .simulate import SimConfig
-    from .simulate_cmd import run_simulate
+    from mapper.sim.simulate import SimConfig
+    from mapper.sim.simulate_cmd import run_simulate
 
     cfg = SimConfig(trajectory=args.trajectory, frames=args.frames, seed=args.seed, target_seed=args.target_seed,
                     as_built_mm=args.as_built_mm,

@@ -3,4 +3,4 @@
 Nothing here imports OpenCV-heavy or CAD modules at package import time; submodules load what they need.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

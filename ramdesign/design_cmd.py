@@ -46,16 +46,16 @@ def write_parts(cfg: DesignConfig, body, groups, pins, parts_dir: Path, inlays=N
 
     from .cad import export_mesh_and_step
     from .printing import place_on_bed
-    from .split import BIG, _bands
+    from .split import BIG, bands
 
     parts_dir.mkdir()
-    bands = _bands(cfg.edge_mm / 2.0)
+    cell_bands = bands(cfg.edge_mm / 2.0)
     h = cfg.geometry.height_mm
     infos = []
     for k, group in enumerate(groups):
         region = None
         for i, j in sorted(group):
-            (x0, x1), (y0, y1) = bands[i], bands[j]
+            (x0, x1), (y0, y1) = cell_bands[i], cell_bands[j]
             x0, x1, y0, y1 = (max(v, -BIG / 10) if v < 0 else min(v, BIG / 10) for v in (x0, x1, y0, y1))
             box = Location(((x0 + x1) / 2, (y0 + y1) / 2, h / 2)) * Box(x1 - x0, y1 - y0, h + 10.0)
             region = box if region is None else region + box

@@ -1,19 +1,10 @@
-"""Reading OpenCV FileStorage YAML (map and camera files) whatever ``%YAML`` header variant they carry."""
+"""OpenCV FileStorage YAML (map, camera, board and hand-eye files): reading whatever ``%YAML`` header variant a
+file carries, and writing with the ``%YAML:1.0`` header that ArUco and MarkerMapper (OpenCV 3/4) need."""
 
 from __future__ import annotations
 
 import re
-from pathlib import Path
-
 from .errors import UserError
-
-
-def read_text(path: Path, what: str, hint: str) -> str:
-    """The text of a file the user named, or UserError '<what> <path> not found: <hint>'."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{what} {path} not found: {hint}")
-    return path.read_text(errors="replace")
 
 
 def open_filestorage(text: str, source: str):
@@ -30,3 +21,14 @@ def open_filestorage(text: str, source: str):
     if not fs.isOpened():
         raise UserError(f"{source}: not a readable OpenCV YAML file")
     return fs
+
+
+def filestorage_text(items: dict) -> str:
+    """YAML text of ``items`` (name -> number, string or array) as OpenCV writes it, under the ``%YAML:1.0``
+    header: ArUco and MarkerMapper (OpenCV 3/4) want the old header; OpenCV 5 reads both."""
+    import cv2
+
+    fs = cv2.FileStorage("out.yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+    for k, v in items.items():
+        fs.write(k, v)
+    return re.sub(r"^%YAML[: ]1\.\d", "%YAML:1.0", fs.releaseAndGetString(), count=1)

@@ -23,7 +23,8 @@ import numpy as np
 
 from .atomic import write_text
 from .errors import UserError
-from .filestorage import open_filestorage, read_text
+from .filestorage import open_filestorage
+from .userfiles import read_text
 
 INFO_TYPE_METERS = 1
 
@@ -51,6 +52,23 @@ class MarkerMap:
     def __post_init__(self):
         for mid, c in self.corners_m.items():
             check_corners(c, what=f"marker {mid}")
+
+    def validate(self, source: str = "map") -> "MarkerMap":
+        """Raise UserError unless the map has markers, a dictionary this tool knows and ids inside it."""
+        from .dictionaries import resolve_dictionary
+
+        try:
+            d = resolve_dictionary(self.dictionary)
+        except UserError:
+            raise UserError(f"{source}: aruco_bc_dict {self.dictionary!r} is not a dictionary this tool knows: "
+                            "write an OpenCV name such as DICT_6X6_250 or an ArUco one such as ARUCO_MIP_36h12"
+                            ) from None
+        if not self.corners_m:
+            raise UserError(f"{source}: the map has no markers")
+        bad = [i for i in self.ids if not 0 <= i < d.n_markers]
+        if bad:
+            raise UserError(f"{source}: marker ids {bad} do not exist in {d.cv_name} (ids 0..{d.n_markers - 1})")
+        return self
 
     @property
     def ids(self) -> list[int]:
@@ -81,8 +99,9 @@ class MarkerMap:
 
     @classmethod
     def load(cls, path: Path) -> "MarkerMap":
-        """Read an ArUco MarkerMap YAML (ours, ArUco's or MarkerMapper's); raise UserError on bad content."""
-        return cls.from_yaml(read_text(path, "map file", "give the path of a marker map .yml"), source=str(path))
+        """Read and validate an ArUco MarkerMap YAML (ours, ArUco's or MarkerMapper's); UserError on bad content."""
+        text = read_text(path, "map file", "give the path of a marker map .yml (ram map or ram design writes one)")
+        return cls.from_yaml(text, source=str(path)).validate(str(path))
 
     @classmethod
     def from_yaml(cls, text: str, *, source: str = "<map>") -> "MarkerMap":

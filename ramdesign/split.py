@@ -24,7 +24,7 @@ BIG = 1.0e4
 Cell = tuple[int, int]   # (i, j): i indexes x bands, j y bands; 0 = negative side, 1 = centre, 2 = positive
 
 
-def _bands(s: float) -> list[tuple[float, float]]:
+def bands(s: float) -> list[tuple[float, float]]:
     return [(-BIG, -s), (-s, s), (s, BIG)]
 
 
@@ -64,9 +64,9 @@ def _clip(poly: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> np.nd
 
 def footprint_xy(cfg: DesignConfig, cells: frozenset[Cell]) -> np.ndarray:
     """(n,2) corner points of the upright footprint of a group of cells."""
-    bands = _bands(cfg.edge_mm / 2.0)
+    cell_bands = bands(cfg.edge_mm / 2.0)
     oct_xy = _octagon_xy(cfg)
-    pts = [_clip(oct_xy, *bands[i], *bands[j]) for i, j in cells]
+    pts = [_clip(oct_xy, *cell_bands[i], *cell_bands[j]) for i, j in cells]
     return np.vstack([p for p in pts if len(p)])
 
 

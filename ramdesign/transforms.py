@@ -23,9 +23,19 @@ def invert_T(T_a_b: np.ndarray) -> np.ndarray:
 
 
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
-    """The rotation closest to a (3,3) matrix in the Frobenius norm (its polar factor, from the SVD)."""
+    """The rotation closest to a (3,3) matrix in the Frobenius norm (its polar factor, from the SVD): the
+    projection onto SO(3), which is also the chordal mean of rotations when M is their sum."""
     U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+
+
+def skew(p: np.ndarray) -> np.ndarray:
+    """(...,3) -> (...,3,3) cross-product matrices [p]x, with [p]x q = p x q."""
+    p = np.asarray(p, float)
+    z = np.zeros(p.shape[:-1])
+    return np.stack([np.stack([z, -p[..., 2], p[..., 1]], -1),
+                     np.stack([p[..., 2], z, -p[..., 0]], -1),
+                     np.stack([-p[..., 1], p[..., 0], z], -1)], -2)
 
 
 def R_from_r(r: np.ndarray) -> np.ndarray:

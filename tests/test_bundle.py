@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mapper import bundle
+from mapper.solve import bundle
 from mapper.camera import thesis_webcam
 from ramdesign.geometry import marker_corners_local
 from ramdesign.transforms import R_from_r

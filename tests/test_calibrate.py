@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapper.board import BoardConfig, board_layer
-from mapper.calibrate import BoardView, calibrate_views, detect_views
+from mapper.calibration.board import BoardConfig
+from mapper.sim.board_layer import board_layer
+from mapper.calibration.calibrate import BoardView, calibrate_views, detect_views
 from mapper.camera import Camera, thesis_webcam
-from mapper.frames import open_frames
+from mapper.detection.video import open_video
 from ramdesign.errors import UserError
 
 RAM = [sys.executable, "-m", "estimator.main"]
@@ -42,7 +43,7 @@ def test_opencv_tutorial_photos_match_opencvs_own_calibration():
     import cv2
 
     board = BoardConfig(5, 7, 40.0, 20.0, "DICT_6X6_250").validate()
-    src = open_frames(DATA / "opencv_aruco_calibration")
+    src = open_video(DATA / "opencv_aruco_calibration")
     views, _ = detect_views(src, board, progress=False)
     assert len(views) == 4
     cal = calibrate_views(views, board, src.size)
@@ -64,7 +65,7 @@ def _reference(cam: int) -> np.ndarray:
 @pytest.mark.parametrize("cam", [0, 1, 2, 3])
 def test_caliscope_webcam_videos_match_the_reference(cam):
     board = BoardConfig(4, 5, 54.0, 40.5, "DICT_4X4_1000").validate()
-    src = open_frames(DATA / "caliscope" / f"cam_{cam}.mp4")
+    src = open_video(DATA / "caliscope" / f"cam_{cam}.mp4")
     views, _ = detect_views(src, board, invert=True, flip=(cam == 1), progress=False)
     cal = calibrate_views(views, board, src.size)
     ref = _reference(cam)
@@ -75,7 +76,8 @@ def test_caliscope_webcam_videos_match_the_reference(cam):
 def test_synthetic_views_recover_the_truth_within_two_sigma(rng):
     import cv2
 
-    from mapper.render import RayMap, render_layers
+    from mapper.camera.rays import RayMap
+    from mapper.sim.render import render_layers
     from ramdesign.transforms import R_from_r
 
     board = BoardConfig(7, 5, 30.0, 22.0, "DICT_5X5_100").validate()
@@ -141,9 +143,9 @@ def test_too_few_views_and_missing_input(tmp_path):
     for k in range(2):
         shutil.copy(DATA / "opencv_aruco_calibration" / f"img_0{k}.jpg", few)
     board = BoardConfig(5, 7, 40.0, 20.0, "DICT_6X6_250").validate()
-    src = open_frames(few)
+    src = open_video(few)
     views, _ = detect_views(src, board, progress=False)
     with pytest.raises(UserError, match="at least 4"):
         calibrate_views(views, board, src.size)
     with pytest.raises(UserError, match="not found"):
-        open_frames(tmp_path / "nothing.mp4")
+        open_video(tmp_path / "nothing.mp4")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mapper.camera import Camera, thesis_webcam
-from mapper.projection import distort, full_dist, project, undistort_normalized, unproject
+from mapper.camera.projection import distort, full_dist, project, undistort_normalized, unproject
 from ramdesign.errors import UserError
 
 K = np.array([[1149.87, 0.0, 649.21], [0.0, 1147.74, 372.37], [0.0, 0.0, 1.0]])

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from mapper.coverage import clip_square_area, grid_integral, halfplane_fraction, polygon_coverage
+from mapper.sim.pixel_area import clip_square_area, grid_integral, halfplane_fraction, polygon_coverage
 
 S = 400   # brute-force samples per pixel side: 1/(2S) = 0.00125 of a pixel at worst
 

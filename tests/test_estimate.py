@@ -204,7 +204,7 @@ def test_bad_input(stations, tmp_path):
         assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr, res.stderr
         assert not out.exists()
     res = subprocess.run([*RAM, "check", str(sim / "camera.yml")], capture_output=True, text=True)
-    assert res.returncode == 2 and "not a ram estimate CSV" in res.stderr
+    assert res.returncode == 2 and "not a ram estimate poses CSV" in res.stderr
 
 
 def test_occlusion_study_precision_grows_with_markers(stations, tmp_path):

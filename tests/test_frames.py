@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from mapper.camera import thesis_webcam
-from mapper.frames import open_frames, prefetch
-from mapper.rays import TILE_PX, LazyRays
-from mapper.render import RayMap
+from mapper.detection.video import open_video, prefetch
+from mapper.camera.rays import TILE_PX, LazyRays
+from mapper.camera.rays import RayMap
 
 DATA = Path(__file__).parent / "data"
 
@@ -80,7 +80,7 @@ def _mjpg_video(path: Path, n: int, rng, colour: bool) -> list[np.ndarray]:
 def test_mjpg_frames_decode_to_grey_like_decode_then_convert(tmp_path, rng, colour):
     video = tmp_path / "clip.avi"
     written = _mjpg_video(video, 12, rng, colour)
-    got = list(open_frames(video))
+    got = list(open_video(video))
     cap = cv2.VideoCapture(str(video))
     ref = []
     while True:
@@ -99,7 +99,7 @@ def test_mjpg_frames_decode_to_grey_like_decode_then_convert(tmp_path, rng, colo
 
 
 def test_other_codecs_read_the_usual_way():
-    src = open_frames(DATA / "caliscope" / "cam_0.mp4")
+    src = open_video(DATA / "caliscope" / "cam_0.mp4")
     n = sum(1 for _ in src)
     cap = cv2.VideoCapture(str(DATA / "caliscope" / "cam_0.mp4"))
     m = 0
@@ -108,13 +108,7 @@ def test_other_codecs_read_the_usual_way():
     assert n == m > 0
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_lazy_rays_equal_the_full_ray_map_where_filled(monkeypatch, compiled):
-    import mapper.undistort_kernel as kern
-
-    assert kern.undistort_kernel is not None, "numba is a dependency: reinstall"
-    if not compiled:
-        monkeypatch.setattr(kern, "undistort_kernel", None)
+def test_lazy_rays_equal_the_full_ray_map_where_filled():
     cam = thesis_webcam()
     full = RayMap.of(cam, jacobians=False)
     lazy = LazyRays(cam)

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from mapper.camera import Camera, thesis_webcam
-from mapper.detect import FrameDetections
-from mapper.mapping import MapperConfig, build_map
+from mapper.detection.detect import FrameDetections
+from mapper.solve.mapping import MapperConfig, build_map
 from ramdesign.errors import UserError
 from ramdesign.geometry import marker_corners_local
 from ramdesign.markermap import MarkerMap
@@ -22,7 +22,7 @@ DATA = Path(__file__).parent / "data"
 
 
 def _align_rms_mm(mm: MarkerMap, truth: dict[int, np.ndarray]):
-    from mapper.evaluate import map_errors
+    from mapper.sim.scoring import map_errors
 
     e = map_errors(mm, truth)
     return e["rms_mm"], e["scale_ppm"], e["errors_m"]
@@ -98,14 +98,14 @@ def test_refine_intrinsics_writes_a_camera_close_to_the_truth(simulated, tmp_pat
 
 
 def test_refined_corners_beat_opencv_on_the_same_pipeline(simulated):
-    from mapper.detect import detect_all
-    from mapper.frames import open_frames
+    from mapper.detection.detect import detect_all
+    from mapper.detection.video import open_video
     from ramdesign.dictionaries import resolve_dictionary
 
     sim = simulated / "sim"
     cam = Camera.load(sim / "camera.yml")
     truth = json.loads((sim / "truth.json").read_text())
-    dets = detect_all(open_frames(sim / "video.avi"), cam, resolve_dictionary("ARUCO_MIP_36h12"), progress=False)
+    dets = detect_all(open_video(sim / "video.avi"), cam, resolve_dictionary("ARUCO_MIP_36h12"), progress=False)
     errs, errs_cv, per = [], [], []
     for d, f in zip(dets, truth["frames"]):
         for i, mid in enumerate(d.ids):
@@ -157,8 +157,8 @@ def test_real_tagslam_detections_agree_with_the_reference():
 
 def test_disconnected_graph_names_the_pieces():
     cam = thesis_webcam()
-    from mapper.simulate import SimConfig, Simulator
-    from mapper.target import TargetModel
+    from mapper.sim.simulate import SimConfig, Simulator
+    from mapper.sim.target import TargetModel
     from ramdesign.config import DesignConfig
 
     cfg = DesignConfig().validate()

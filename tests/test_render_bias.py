@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mapper.camera import Camera, thesis_webcam
-from mapper.render_check import edge_errors
+from mapper.sim.render_check import edge_errors
 from ramdesign.transforms import R_from_r
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mapper.camera import Camera, thesis_webcam
-from mapper.simulate import SimConfig, Simulator
-from mapper.target import TargetModel
+from mapper.sim.simulate import SimConfig, Simulator
+from mapper.sim.target import TargetModel
 from ramdesign.config import DesignConfig
 from ramdesign.transforms import invert_T, transform_points
 

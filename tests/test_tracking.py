@@ -1,16 +1,14 @@
-"""Tracking by prediction against detection, on rendered frames with exact truth; the compiled pose LM
-against its numpy reference."""
+"""Tracking by prediction against detection, on rendered frames with exact truth."""
 
 import numpy as np
 import pytest
 
-from estimator.pnp import refine_pose
 from estimator.prediction import MarkerGrid, codes_match, predicted_poses, visible
 from estimator.tracker import Tracker
 from mapper.camera import thesis_webcam
-from mapper.corners import MIN_MODULE_PX
-from mapper.simulate import SimConfig, Simulator
-from mapper.target import TargetModel
+from mapper.detection.corners import MIN_MODULE_PX
+from mapper.sim.simulate import SimConfig, Simulator
+from mapper.sim.target import TargetModel
 from ramdesign.config import DesignConfig
 from ramdesign.transforms import R_from_r, nearest_rotation
 
@@ -78,7 +76,7 @@ def test_codes_reject_a_prediction_half_a_module_off(scene):
 
 def test_marker_grid_normals_face_a_camera_that_sees_them(scene):
     mm, cam, frames = scene
-    grid = MarkerGrid.of(mm, Tracker(mm, cam).refiner._cells)
+    grid = MarkerGrid.of(mm, Tracker(mm, cam).refiner.cells)
     _, truth = frames[0]
     T = np.array(truth["T_cam_ram"])
     seen = {int(k) for k in truth["corners_px"]}
@@ -105,25 +103,6 @@ def test_nearest_rotation():
     np.testing.assert_allclose(nearest_rotation(R), R, atol=1e-12)
     S = nearest_rotation(R * 1.001 + 1e-4)
     assert np.abs(S.T @ S - np.eye(3)).max() < 1e-12 and np.linalg.det(S) > 0
-
-
-def test_compiled_pose_lm_matches_numpy(rng):
-    cam = thesis_webcam()
-    obj = rng.uniform(-0.15, 0.15, (40, 3))
-    T = np.eye(4)
-    T[:3, :3] = R_from_r([0.3, -0.2, 0.1])
-    T[:3, 3] = [0.05, -0.02, 1.3]
-    img = cam.project(obj @ T[:3, :3].T + T[:3, 3]) + rng.normal(0, 0.05, (40, 2))
-    img[3] += 5.0                       # an outlier, so the Huber weights matter
-    T0 = T.copy()
-    T0[:3, 3] += [0.002, -0.001, 0.01]
-    T0[:3, :3] = R_from_r([0.01, 0.0, 0.0]) @ T0[:3, :3]
-    fast = refine_pose(obj, img, cam, T0)
-    slow = refine_pose(obj, img, cam, T0, compiled=False)
-    np.testing.assert_allclose(fast[0], slow[0], atol=1e-12)
-    np.testing.assert_allclose(fast[1], slow[1], rtol=1e-9)
-    np.testing.assert_allclose(fast[2], slow[2], atol=1e-9)
-    assert np.linalg.norm(fast[0][:3, 3] - T[:3, 3]) < 1e-3      # from 10 mm off to the noise level
 
 
 def test_two_markers_that_disagree_are_both_rejected(scene, rng):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .render import RayMap
+from mapper.camera.rays import RayMap
 
 FACE = 768                 # cube face side, texels
 

@@ -10,9 +10,9 @@ import numpy as np
 
 from ramdesign.errors import UserError
 from ramdesign.geometry import marker_corners_local
-from ramdesign.transforms import T_from_rt, invert_T, transform_points
+from ramdesign.transforms import T_from_rt, invert_T, nearest_rotation, transform_points
 
-from .camera import Camera
+from mapper.camera import Camera
 
 AMBIGUITY_RATIO = 3.0      # IPPE: the second solution must reproject this much worse to trust the first
 
@@ -44,12 +44,6 @@ def ippe_views(camera: Camera, frame: int, ids: np.ndarray, corners: np.ndarray,
         T = T_from_rt(np.r_[np.ravel(rvecs[best]), np.ravel(tvecs[best])])
         out.append(MarkerView(frame, int(mid), T, float(errs[best]), bool(ambiguous)))
     return out
-
-
-def _project_so3(M: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
 
 
 def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Camera, marker_m: float,
@@ -128,7 +122,7 @@ def _average(poses: dict[int, np.ndarray], best, idx, *, root_index: int, sweeps
                 elif a == i:
                     acc += w * R[b] @ T[:3, :3].T          # R_a = R_b R_ab^T
             if np.any(acc):
-                R[i] = _project_so3(acc)
+                R[i] = nearest_rotation(acc)
     order = sorted(R)
     col = {i: k for k, i in enumerate(o for o in order if o != root_index)}
     A, rhs = [], []

@@ -10,9 +10,9 @@ import numpy as np
 
 from ramdesign.errors import UserError
 
-from .board import BoardConfig
-from .camera import Camera
-from .frames import FrameSource
+from mapper.calibration.board import BoardConfig
+from mapper.camera import Camera
+from mapper.detection.video import VideoSource
 
 MIN_CORNERS = 8
 
@@ -36,7 +36,7 @@ class Calibration:
     warnings: list[str] = field(default_factory=list)
 
 
-def detect_views(source: FrameSource, board: BoardConfig, *, invert: bool = False, flip: bool = False,
+def detect_views(source: VideoSource, board: BoardConfig, *, invert: bool = False, flip: bool = False,
                  progress: bool = True) -> tuple[list[BoardView], int]:
     """ChArUco corners in every frame; returns (views with enough corners, frames where markers were seen)."""
     import cv2

@@ -14,9 +14,9 @@ import numpy as np
 
 from ramdesign.dictionaries import MarkerDictionary
 
-from .camera import Camera
-from .corners import EdgeRefiner
-from .frames import FrameSource
+from mapper.camera import Camera
+from mapper.detection.corners import EdgeRefiner
+from mapper.detection.video import VideoSource
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,7 @@ def _sigint_deferred():
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,
+def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,
                valid_ids: set[int] | None = None, refine: bool = True, progress: bool = True,
                refiner: EdgeRefiner | None = None, start_method: str = "forkserver") -> list[FrameDetections]:
     """Detect and refine markers in every frame of ``source``, in frame order.
@@ -124,7 +124,7 @@ def detect_all(source: FrameSource, camera: Camera, dictionary: MarkerDictionary
         else:
             ctx = mp.get_context(start_method)
             if start_method == "forkserver":
-                ctx.set_forkserver_preload(["mapper.detect"])
+                ctx.set_forkserver_preload(["mapper.detection.detect"])
             with _sigint_deferred():
                 # a Ctrl-C during the fork would be swallowed by the fork hooks (logging's, say): hold it until
                 # the workers exist, then it interrupts as usual

@@ -13,8 +13,7 @@ the marker, so a is the black border's level and a + b the quiet zone's. Only pi
 the blurred-step model is not the exact pixel-integrated profile and an asymmetric window turns that
 mismatch into a bias (measured: +-300 ppm of perimeter with a 0.5/1.5-module window). Half a module keeps
 the fit off the code cells (they start one module inside) and inside the quiet zone (at least 3/4 module).
-All edges of a frame are fitted together; the loops run compiled (``edgefit_kernel.py``) when numba is
-installed, in numpy otherwise.
+All edges of a frame are fitted together; the loops run compiled (``edgefit_kernel.py``).
 """
 
 from __future__ import annotations
@@ -26,10 +25,9 @@ import numpy as np
 from ramdesign.dictionaries import MarkerDictionary
 from ramdesign.marker_image import marker_cells
 
-from .camera import Camera
-from .edgefit_kernel import band_kernel
-from .rays import LazyRays, undistort_pixels
-from .render import RayMap
+from mapper.camera import Camera
+from mapper.detection.edgefit_kernel import band_kernel, fit_kernel, levels_kernel
+from mapper.camera.rays import LazyRays, RayMap, undistort_pixels
 
 INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 OUT_MODULES = 0.5          # window half-widths, in modules across the edge (see the docstring: keep them
@@ -55,7 +53,8 @@ class EdgeRefiner:
         """``rays``: a renderer's full ray map to share; by default the rays are undistorted as bands need them."""
         return cls(camera, rays or LazyRays(camera), dictionary)
 
-    def _cells(self, marker_id: int) -> np.ndarray:
+    def cells(self, marker_id: int) -> np.ndarray:
+        """(m,m) bool, True for black: the marker's cells, border included (cached)."""
         cache = self.__dict__.setdefault("_cell_cache", {})
         if marker_id not in cache:
             cache[marker_id] = marker_cells(self.dictionary, marker_id)
@@ -106,75 +105,20 @@ class EdgeRefiner:
         self.rays.ensure([(np.floor(lo[i, 0] - grow[i]), np.ceil(hi[i, 0] + grow[i]) + 2,
                            np.floor(lo[i, 1] - grow[i]), np.ceil(hi[i, 1] + grow[i]) + 2)
                           for i in range(len(corners)) if ok[i] and np.isfinite(grow[i])])
-        if band_kernel is not None:
-            return self._band_compiled(gray, ids, corners, corners_u, lines, ok)
-        xs, ys, vals, eidx = [], [], [], []
-        for i in range(len(corners)):
-            if not ok[i]:
-                continue
-            c = corners[i]
-            cu = corners_u[i]
-            lengths = np.linalg.norm(np.roll(cu, -1, axis=0) - cu, axis=1)   # edge k: corner k -> k+1
-            inner = self._inner(int(ids[i]))
-            rows = []
-            for k in range(4):
-                # the band's width is set by the module size across this edge: the adjacent edges' length
-                mod_across = 0.5 * (lengths[k - 1] + lengths[(k + 1) % 4]) / m
-                mod_along = lengths[k] / m
-                if mod_across < MIN_MODULE_PX or mod_along < MIN_MODULE_PX:
-                    break
-                a, b = c[k], c[(k + 1) % 4]
-                reach = 1.5 * mod_across + 2.0
-                x0 = int(np.floor(min(a[0], b[0]) - reach))
-                x1 = int(np.ceil(max(a[0], b[0]) + reach) + 1)
-                y0 = int(np.floor(min(a[1], b[1]) - reach))
-                y1 = int(np.ceil(max(a[1], b[1]) + reach) + 1)
-                if x0 < 0 or y0 < 0 or x1 > W or y1 > H:
-                    break                                            # the image border cuts the band
-                nx, ny, rho = lines[i, k]
-                pa, e = cu[k], cu[(k + 1) % 4] - cu[k]
-                end = END_MODULES / m
-                outward = OUT_MODULES * mod_across
-                ux = self.rays.x[y0:y1, x0:x1] * fx
-                uy = self.rays.y[y0:y1, x0:x1] * fx
-                d = nx * ux + ny * uy - rho                          # undistorted px, + outward
-                t = ((ux - pa[0]) * e[0] + (uy - pa[1]) * e[1]) / (lengths[k] ** 2)
-                cell_idx = np.clip((t * m).astype(int), 0, m - 1)
-                # a symmetric window: half a module each side of the edge
-                inward = np.where(inner[k][cell_idx], IN_BLACK_MODULES, IN_WHITE_MODULES) * mod_across
-                sel = (t > end) & (t < 1 - end) & (d < outward) & (d > -inward)
-                ux_s, uy_s, v_s = ux[sel], uy[sel], gray[y0:y1, x0:x1][sel].astype(float)
-                if len(v_s) < MIN_PIXELS_PER_EDGE:
-                    break
-                if len(v_s) > MAX_PIXELS_PER_EDGE:      # big markers: a regular subset is plenty
-                    idx = np.linspace(0, len(v_s) - 1, MAX_PIXELS_PER_EDGE).astype(int)
-                    ux_s, uy_s, v_s = ux_s[idx], uy_s[idx], v_s[idx]
-                rows.append((ux_s, uy_s, v_s, np.full(len(v_s), 4 * i + k)))
-            if len(rows) < 4:
-                ok[i] = False
-                continue
-            for ux_, uy_, v_, e_ in rows:
-                xs.append(ux_)
-                ys.append(uy_)
-                vals.append(v_)
-                eidx.append(e_)
-        if not xs:
-            return None
-        return {"x": np.concatenate(xs), "y": np.concatenate(ys), "v": np.concatenate(vals),
-                "e": np.concatenate(eidx), "n_edges": 4 * len(corners), "ok_marker": ok}
+        return self._band_compiled(gray, ids, corners, corners_u, lines, ok)
 
-    def _inner(self, marker_id: int) -> np.ndarray:
+    def inner_cells(self, marker_id: int) -> np.ndarray:
         """(4,m) bool: the cells just inside each border edge (TL-TR, TR-BR, BR-BL, BL-TL), in edge order."""
         cache = self.__dict__.setdefault("_inner_cache", {})
         if marker_id not in cache:
-            cells, m = self._cells(marker_id), self.dictionary.modules
+            cells, m = self.cells(marker_id), self.dictionary.modules
             cache[marker_id] = np.stack([cells[1, :], cells[:, m - 2], cells[m - 2, ::-1], cells[::-1, 1]])
         return cache[marker_id]
 
     def _band_compiled(self, gray, ids, corners, corners_u, lines, ok):
-        """``_band`` in one compiled call over all markers (tested equal to the loop above)."""
+        """The bands of all markers in one compiled call (``tests/oracles.py`` holds the numpy reference)."""
         n = len(corners)
-        inner = np.stack([self._inner(int(i)) for i in ids])
+        inner = np.stack([self.inner_cells(int(i)) for i in ids])
         cap = 4 * n * MAX_PIXELS_PER_EDGE
         x, y, v, e = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap, np.int64)
         cnt = band_kernel(self.rays.x, self.rays.y, np.ascontiguousarray(gray), float(self.camera.K[0, 0]),
@@ -208,11 +152,7 @@ def _intersections(lines: np.ndarray) -> np.ndarray:
 
 
 def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
-    """Fit every edge: the compiled kernel when numba is there, else the numpy reference."""
-    from .edgefit_kernel import fit_kernel
-
-    if fit_kernel is None:
-        return _fit_edges_numpy(band, lines0, iterations)
+    """Fit every edge (the compiled kernel; ``tests/oracles.py`` holds its numpy reference)."""
     x, y, v, e_full = band["x"], band["y"], band["v"], band["e"]
     present_ids, starts = np.unique(e_full, return_index=True)
     counts = np.diff(np.r_[starts, len(v)])
@@ -225,15 +165,7 @@ def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
 def _initial_parameters(v, e, starts, counts, lines):
     """(n,5) start: the given lines, levels from each edge's 15th and 85th intensity percentiles (the band is
     half dark, half light), sigma 1."""
-    from .edgefit_kernel import levels_kernel
-
-    if levels_kernel is not None:
-        lo, hi = levels_kernel(v, starts.astype(np.int64), counts.astype(np.int64), 0.15, 0.85)
-    else:
-        order = np.lexsort((v, e))
-        vs = v[order]
-        lo = vs[starts + (0.15 * counts).astype(int)]
-        hi = vs[starts + (0.85 * counts).astype(int)]
+    lo, hi = levels_kernel(v, starts.astype(np.int64), counts.astype(np.int64), 0.15, 0.85)
     theta = np.arctan2(lines[:, 1], lines[:, 0])
     return np.stack([theta, lines[:, 2].copy(), lo, hi - lo, np.zeros(len(lines))], axis=1)
 
@@ -248,65 +180,3 @@ def _finish(P, C, counts, present_ids, lines0):
     ok = np.zeros(len(lines0), bool)
     ok[present_ids] = ok_p
     return lines, ok
-
-
-def _fit_edges_numpy(band: dict, lines0: np.ndarray, iterations: int = 4):
-    """Batched LM over all edges in numpy: the reference the compiled kernel is tested against.
-
-    Pixels arrive grouped by edge (``band["e"]`` non-decreasing), so per-edge sums are one ``reduceat``.
-    """
-    from scipy.special import ndtr   # imported here: the compiled path (the usual one) does not need scipy
-
-    x, y, v, e_full = band["x"], band["y"], band["v"], band["e"]
-    present_ids, starts = np.unique(e_full, return_index=True)
-    e = np.searchsorted(present_ids, e_full)                 # compact edge index per pixel
-    n = len(present_ids)
-    counts = np.diff(np.r_[starts, len(v)])
-    P = _initial_parameters(v, e, starts, counts, lines0[present_ids])
-    lam = np.full(n, 1e-3)
-    pairs = [(i, j) for i in range(5) for j in range(i, 5)]
-    pi = np.array([p[0] for p in pairs])
-    pj = np.array([p[1] for p in pairs])
-
-    def evaluate(P):
-        th, rh, aa, bb, ls = (P[e, j] for j in range(5))
-        c, s_ = np.cos(th), np.sin(th)
-        sig = np.exp(np.clip(ls, -6, 3))
-        z = (c * x + s_ * y - rh) / sig
-        Phi = ndtr(z)
-        r = aa + bb * Phi - v
-        return r, (z, Phi, sig, c, s_, bb)
-
-    def cost(r):
-        return np.add.reduceat(r * r, starts)
-
-    r, aux = evaluate(P)
-    C = cost(r)
-    for _ in range(iterations):
-        z, Phi, sig, c, s_, bb = aux
-        phi = INV_SQRT_2PI * np.exp(-0.5 * z * z)
-        g = bb * phi / sig
-        J = np.stack([g * (-s_ * x + c * y), -g, np.ones_like(z), Phi, -bb * phi * z], axis=1)
-        sums = np.add.reduceat(np.concatenate([J[:, pi] * J[:, pj], J * r[:, None]], axis=1), starts)
-        JTJ = np.zeros((n, 5, 5))
-        JTJ[:, pi, pj] = sums[:, :15]
-        JTJ[:, pj, pi] = sums[:, :15]
-        JTr = sums[:, 15:]
-        diag = np.einsum("eii->ei", JTJ)
-        A = JTJ + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(5)[None]
-        step = -np.linalg.solve(A, JTr[..., None])[..., 0]
-        Pn = P + step
-        rn, auxn = evaluate(Pn)
-        Cn = cost(rn)
-        better = Cn < C
-        lam = np.where(better, lam * 0.3, lam * 10.0)
-        if not better.any():
-            break
-        P = np.where(better[:, None], Pn, P)
-        bp = better[e]
-        r = np.where(bp, rn, r)
-        aux = tuple(np.where(bp, an, ao) for an, ao in zip(auxn, aux))
-        C = np.where(better, Cn, C)
-        if np.all(np.abs(step[:, 1]) < 1e-5):
-            break
-    return _finish(P, C, counts, present_ids, lines0)

@@ -11,12 +11,12 @@ import numpy as np
 from ramdesign.errors import UserError
 from ramdesign.geometry import marker_corners_local
 from ramdesign.markermap import MarkerMap
-from ramdesign.transforms import transform_points
+from ramdesign.transforms import skew, transform_points
 
-from . import bundle
-from .camera import Camera
-from .detect import FrameDetections
-from .pose_graph import build_initial_map, frame_pose, ippe_views
+from mapper.solve import bundle
+from mapper.camera import Camera
+from mapper.detection.detect import FrameDetections
+from mapper.solve.pose_graph import build_initial_map, frame_pose, ippe_views
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class MapResult:
     rejected: list[tuple[int, int, float]]            # (frame, marker, rms px)
     marker_rms_px: dict[int, float]
     marker_obs: dict[int, int]
-    corner_cov_m2: dict[int, np.ndarray]              # (4,3,3) per marker, gauge-free
+    corner_cov_m2: dict[int, np.ndarray]              # marker id -> (4,3,3), gauge-free
     sigma_px: float
     iterations: int
     residuals_px: np.ndarray                          # (n,) corner residual norms of the inliers
@@ -155,7 +155,7 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         for k, m in enumerate(others):
             D[6 * k:6 * k + 6] = np.sqrt(scale[m])
         cov_g = cov_g * np.outer(D, D)
-    corner_cov = _corner_covariances(P, cov_g, cfg.marker_m)
+    corner_cov = _corner_covariances(P, cov_g, cfg.marker_m, marker_ids)
     out_poses = {}
     for i, m in enumerate(marker_ids):
         T = np.eye(4)
@@ -212,7 +212,8 @@ def _dist_back(camera: Camera, d14: np.ndarray) -> np.ndarray:
     return d14[:n].copy()
 
 
-def _corner_covariances(P: bundle.Problem, cov_g: np.ndarray, marker_m: float) -> dict[int, np.ndarray]:
+def _corner_covariances(P: bundle.Problem, cov_g: np.ndarray, marker_m: float,
+                        marker_ids: list[int]) -> dict[int, np.ndarray]:
     """Corner covariances after removing the gauge (a rigid motion of the whole map), so they describe
     the error left after a rigid alignment to the truth."""
     M = len(P.R_m)
@@ -223,7 +224,7 @@ def _corner_covariances(P: bundle.Problem, cov_g: np.ndarray, marker_m: float) -
     others = [m for m in range(M) if m != P.root]
     for k, m in enumerate(others):
         q = corners[m] - P.t_m[m]
-        Jc[m, :, :, 6 * k:6 * k + 3] = -bundle._skew(q)
+        Jc[m, :, :, 6 * k:6 * k + 3] = -skew(q)
         Jc[m, :, :, 6 * k + 3:6 * k + 6] = np.eye(3)
     Jc = Jc.reshape(M * 12, G)
     C = Jc @ cov_g @ Jc.T
@@ -231,8 +232,8 @@ def _corner_covariances(P: bundle.Problem, cov_g: np.ndarray, marker_m: float) -
     Gr = np.zeros((M * 12, 6))
     for k in range(M * 4):
         Gr[3 * k:3 * k + 3, :3] = np.eye(3)
-        Gr[3 * k:3 * k + 3, 3:] = -bundle._skew(c0[k])
+        Gr[3 * k:3 * k + 3, 3:] = -skew(c0[k])
     Pm = np.eye(M * 12) - Gr @ np.linalg.pinv(Gr)
     C = Pm @ C @ Pm.T
     blocks = C.reshape(M, 4, 3, M, 4, 3)
-    return {i: np.array([blocks[i, k, :, i, k, :] for k in range(4)]) for i in range(M)}
+    return {mid: np.array([blocks[i, k, :, i, k, :] for k in range(4)]) for i, mid in enumerate(marker_ids)}

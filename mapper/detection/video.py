@@ -1,6 +1,6 @@
-"""Reading frames: a video file, a folder of images (natural sort order) or a glob, as grey images.
+"""Reading video: a video file, a folder of images (natural sort order), a glob or a live camera, as grey images.
 
-``open_frames`` validates the input up front (exists, decodes, one resolution) so commands can fail with one
+``open_video`` validates the input up front (exists, decodes, one resolution) so commands can fail with one
 clear line before they write anything; iteration then streams frames one at a time, decoded ahead in a
 background thread (OpenCV's decoders release the GIL, so decoding overlaps the caller's work on the other
 core). Motion-JPEG videos, what webcams record, are decoded straight to grey from their JPEG packets:
@@ -33,7 +33,7 @@ def natural_key(name: str):
 
 
 @dataclass
-class FrameSource:
+class VideoSource:
     """Frames of one input. ``size`` is (width, height); ``count`` is exact for images, the container's
     claim for videos."""
 
@@ -167,7 +167,7 @@ def _grey(frame: np.ndarray) -> np.ndarray:
     return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
 
 
-def open_frames(spec: str | Path) -> FrameSource:
+def open_video(spec: str | Path) -> VideoSource:
     """Open a video, an image folder or a glob; raise UserError for anything unusable."""
     import cv2
 
@@ -195,13 +195,49 @@ def open_frames(spec: str | Path) -> FrameSource:
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     finally:
         cap.release()
-    return FrameSource(f"video {p}", (frame.shape[1], frame.shape[0]), max(count, 1), video=str(p))
+    return VideoSource(f"video {p}", (frame.shape[1], frame.shape[0]), max(count, 1), video=str(p))
 
 
-def _image_source(files: list[str], description: str) -> FrameSource:
+def _image_source(files: list[str], description: str) -> VideoSource:
     import cv2
 
     first = cv2.imread(files[0], cv2.IMREAD_GRAYSCALE)
     if first is None:
         raise UserError(f"{files[0]}: not a readable image")
-    return FrameSource(description, (first.shape[1], first.shape[0]), len(files), images=files)
+    return VideoSource(description, (first.shape[1], first.shape[0]), len(files), images=files)
+
+
+class LiveSource:
+    """A camera by index or device path; frames until it stops or Ctrl-C."""
+
+    def __init__(self, spec: str):
+        import cv2
+
+        self.cap = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
+        if not self.cap.isOpened():
+            raise UserError(f"cannot open camera {spec}: check the device index or path")
+        ok, frame = self.cap.read()
+        if not ok:
+            raise UserError(f"camera {spec} gives no frames")
+        self.first = frame
+        self.size = (frame.shape[1], frame.shape[0])
+        self.count = 0
+        self.description = f"camera {spec}"
+
+    def __iter__(self):
+        import cv2
+
+        frame, k = self.first, 0
+        while frame is not None:
+            yield k, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+            k += 1
+            ok, frame = self.cap.read()
+            if not ok:
+                break
+
+
+def open_input(spec: str):
+    """A live camera (an index such as ``0``, or ``/dev/videoN``) or else ``open_video(spec)``."""
+    if spec.isdigit() or spec.startswith("/dev/video"):
+        return LiveSource(spec)
+    return open_video(spec)

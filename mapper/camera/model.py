@@ -13,7 +13,6 @@ Both ``%YAML:1.0`` and ``%YAML 1.2`` headers are accepted.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,9 +20,10 @@ import numpy as np
 
 from ramdesign.atomic import write_text
 from ramdesign.errors import UserError
-from ramdesign.filestorage import open_filestorage, read_text
+from ramdesign.filestorage import filestorage_text, open_filestorage
+from ramdesign.userfiles import read_text
 
-from . import projection
+from mapper.camera import projection
 
 
 @dataclass(frozen=True)
@@ -74,17 +74,16 @@ class Camera:
         K[1, 2] = (self.K[1, 2] + 0.5) * factor - 0.5
         return Camera(int(round(self.width * factor)), int(round(self.height * factor)), K, self.dist)
 
+    def check_image_size(self, size: tuple[int, int], *, camera_file, input_name: str = "the input") -> None:
+        """UserError unless images of ``size`` (width, height) are this camera's."""
+        if tuple(size) != (self.width, self.height):
+            raise UserError(f"{camera_file} is for {self.width}x{self.height} images but {input_name} is "
+                            f"{size[0]}x{size[1]}: use the camera file of this camera and resolution")
+
     # --- files -------------------------------------------------------------------------------------
     def to_yaml(self) -> str:
-        import cv2
-
-        fs = cv2.FileStorage("camera.yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
-        fs.write("image_width", int(self.width))
-        fs.write("image_height", int(self.height))
-        fs.write("camera_matrix", self.K)
-        fs.write("distortion_coefficients", self.dist.reshape(1, -1))
-        # ArUco and MarkerMapper (OpenCV 3/4) want the old header; OpenCV 5 reads both.
-        return re.sub(r"^%YAML[: ]1\.\d", "%YAML:1.0", fs.releaseAndGetString(), count=1)
+        return filestorage_text({"image_width": int(self.width), "image_height": int(self.height),
+                                 "camera_matrix": self.K, "distortion_coefficients": self.dist.reshape(1, -1)})
 
     def save(self, path: Path) -> None:
         write_text(Path(path), self.to_yaml())

@@ -15,12 +15,13 @@ import numpy as np
 from ramdesign.errors import UserError
 from ramdesign.transforms import invert_T, transform_points
 
-from . import effects
-from .background import background_image, environment_texture
-from .camera import Camera
-from .render import RayMap, render_layers
-from .target import TargetModel
-from .trajectory import Trajectory, orbit, stations
+from mapper.sim import sensor as effects
+from mapper.sim.background import background_image, environment_texture
+from mapper.camera import Camera
+from mapper.camera.rays import RayMap
+from mapper.sim.render import render_layers
+from mapper.sim.target import TargetModel
+from mapper.sim.trajectory import Trajectory, orbit, stations
 
 TRAJECTORIES = ("orbit", "stations", "handheld")
 LIGHT_CAM = np.array([-0.3, -0.5, -1.0]) / np.linalg.norm([-0.3, -0.5, -1.0])   # towards the lamp, camera frame

@@ -1,28 +1,24 @@
-"""Newton undistortion of many pixels as one compiled loop (numba), for the lazily filled ray map.
+"""The distortion model and its Newton inverse compiled (numba): ``distort_one`` for compiled callers (the pose
+LM), and the undistortion of many pixels at once, for the lazily filled ray map.
 
-Same iteration, tolerance and failure test as ``projection.undistort_normalized`` (the reference, tested to
-agree to 1e-15): per point, Newton on the distortion model from the distorted point, stopped when the step is
-under ``tol``, NaN where the model does not invert. Why compiled: a new part of the image means tens of
-thousands of pixels, and the numpy version spends its time on temporaries (about 0.5 us a pixel against
-0.05 us here). Used when numba is installed.
+Same model as ``projection.distort`` and the same iteration, tolerance and failure test as
+``projection.undistort_normalized`` (the reference, tested to agree to 1e-15): per point, Newton on the
+distortion model from the distorted point, stopped when the step is under ``tol``, NaN where the model does
+not invert. Why compiled: a new part of the image means tens of thousands of pixels, and the numpy version
+spends its time on temporaries (about 0.5 us a pixel against 0.05 us here).
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
-try:
-    import numba
-except ImportError:          # rays.py falls back to the numpy reference
-    numba = None
+from mapper.jit import njit
 
 
 def distort_one(x, y, d):
     """Distorted (xd, yd) of one undistorted normalized point and the 2x2 Jacobian, as a tuple: the compiled
-    twin of ``projection.distort``, shared by this file's kernel and ``estimator.pose_kernel``. (numba's cache
-    does not notice edits to a called function: after changing this one, clear the callers' caches.)"""
+    twin of ``projection.distort``, shared by this file's kernel and ``estimator.pose_kernel`` (whose cache is
+    keyed by this file too: ``mapper.jit``)."""
     k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], \
         d[10], d[11]
     r2 = x * x + y * y
@@ -64,8 +60,5 @@ def _undistort(xy_d, d, iterations, tol, out):
         out[i, 1] = y
 
 
-if numba is not None:
-    distort_one = numba.njit(cache=True, nogil=True, inline="always")(distort_one)
-    undistort_kernel = numba.njit(cache=True, nogil=True)(_undistort)
-else:
-    undistort_kernel = None
+distort_one = njit(distort_one, inline="always")
+undistort_kernel = njit(_undistort)

@@ -1,10 +1,11 @@
-"""The edge-fit Levenberg-Marquardt as a compiled loop (numba), for speed.
+"""The corner refiner's loops compiled (numba): the band selection, the edge-fit Levenberg-Marquardt and
+the intensity levels it starts from.
 
-Same model and steps as ``corners._fit_edges_numpy`` (the reference implementation, tested to agree): per
-edge, parameters (theta, rho, a, b, log sigma) and intensity a + b Phi((cos theta x + sin theta y - rho)/sigma).
-Why compiled: the fit is a few thousand pixels per edge and a handful of iterations; in numpy each step is
-dozens of small array operations whose overhead, not arithmetic, sets the time (about 6 ms a frame). The
-loop does the same work in well under a millisecond. Used when numba is installed.
+Edge model: per edge, parameters (theta, rho, a, b, log sigma) and intensity
+a + b Phi((cos theta x + sin theta y - rho)/sigma). Why compiled: the fit is a few thousand pixels per edge
+and a handful of iterations; in numpy each step is dozens of small array operations whose overhead, not
+arithmetic, sets the time (about 6 ms a frame). The loops do the same work in well under a millisecond.
+``tests/oracles.py`` holds the numpy versions they are tested against.
 """
 
 from __future__ import annotations
@@ -13,10 +14,7 @@ import math
 
 import numpy as np
 
-try:
-    import numba
-except ImportError:          # the numpy implementation in corners.py is used instead
-    numba = None
+from mapper.jit import njit
 
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 INV_SQRT2 = 1.0 / math.sqrt(2.0)
@@ -87,9 +85,8 @@ def _kernel(x, y, v, starts, counts, P, iterations):
     return P, cost_out
 
 
-if numba is not None:
-    _normal_equations = numba.njit(cache=True, nogil=True)(_normal_equations)
-fit_kernel = numba.njit(cache=True, nogil=True)(_kernel) if numba is not None else None
+_normal_equations = njit(_normal_equations)
+fit_kernel = njit(_kernel)
 
 
 def _band_kernel(rx, ry, gray, fx, x0, x1, y0, y1, nx, ny, rho, pax, pay, ex, ey, inner, mod_across,
@@ -180,9 +177,8 @@ def _frame_band(rx, ry, gray, fx, corners, corners_u, lines, inner, ok, min_modu
     return n_out
 
 
-if numba is not None:
-    _band_kernel = numba.njit(cache=True, nogil=True)(_band_kernel)
-band_kernel = numba.njit(cache=True, nogil=True)(_frame_band) if numba is not None else None
+_band_kernel = njit(_band_kernel)
+band_kernel = njit(_frame_band)
 
 
 def _levels_kernel(v, starts, counts, lo_q, hi_q):
@@ -220,4 +216,4 @@ def _levels_kernel(v, starts, counts, lo_q, hi_q):
     return lo, hi
 
 
-levels_kernel = numba.njit(cache=True, nogil=True)(_levels_kernel) if numba is not None else None
+levels_kernel = njit(_levels_kernel)

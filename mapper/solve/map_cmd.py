@@ -15,10 +15,10 @@ from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import invert_T, r_from_R, rigid_fit
 
-from .camera import Camera
-from .detect import detect_all
-from .frames import open_frames
-from .mapping import MapperConfig, MapResult, build_map
+from mapper.camera import Camera
+from mapper.detection.detect import detect_all
+from mapper.detection.video import open_video
+from mapper.solve.mapping import MapperConfig, MapResult, build_map
 
 
 def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
@@ -51,7 +51,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         marker_mm = round(float(np.mean([design_map.marker_side_m(i) for i in design_map.ids]) * 1000.0), 6)
     if not (math.isfinite(marker_mm) and marker_mm > 0):
         raise UserError(f"--marker-mm must be a positive size in mm, got {marker_mm:g}")
-    source = open_frames(input_spec)
+    source = open_video(input_spec)
     if source.size != (camera.width, camera.height):
         raise UserError(f"{camera_path} is for {camera.width}x{camera.height} images but the input is "
                         f"{source.size[0]}x{source.size[1]}: use the camera file of this camera and resolution")
@@ -99,7 +99,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         if refine_intrinsics:
             res.camera.save(tmps[2])
         if report is not None:
-            from . import report as rep
+            from mapper.solve import report as rep
 
             with staged_dir(Path(report)) as rtmp:
                 rep.write_report(rtmp, {
@@ -120,9 +120,9 @@ def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, d
     R = T_out_map[:3, :3]
     markers = {}
     for m in mm.ids:
-        cov = np.einsum("ij,kjl,ml->kim", R, res.corner_cov_m2[sorted(res.poses).index(m)], R) * 1e6
+        cov = np.einsum("ij,kjl,ml->kim", R, res.corner_cov_m2[m], R) * 1e6
         markers[str(m)] = {"observations": res.marker_obs[m], "reprojection_rms_px": res.marker_rms_px[m],
-                           "corner_sigma_mm": sig[sorted(res.poses).index(m)],
+                           "corner_sigma_mm": sig[m],
                            "corner_covariance_mm2": cov.tolist()}
         if devs is not None and m in devs:
             markers[str(m)]["as_built_deviation"] = devs[m]

@@ -21,7 +21,7 @@ from ramdesign.marker_image import marker_cells
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import R_from_r, transform_points
 
-from .render import GridTexture, Layer, PolygonTexture
+from mapper.sim.render import GridTexture, Layer, PolygonTexture
 
 ALBEDO_BODY = 0.62      # light grey PLA
 ALBEDO_PAPER = 0.90

@@ -12,9 +12,10 @@ from ramdesign.atomic import check_output_dir, check_output_file, staged_dir, st
 from ramdesign.config import PAPER_MM
 from ramdesign.errors import UserError
 
-from .board import BoardConfig, write_board_pdf
-from .calibrate import calibrate_views, choose_views, detect_views
-from .frames import open_frames
+from mapper.calibration.board import BoardConfig
+from mapper.calibration.board_pdf import write_board_pdf
+from mapper.calibration.calibrate import calibrate_views, choose_views, detect_views
+from mapper.detection.video import open_video
 
 
 def run_board(cfg: BoardConfig, paper: str, out: Path, *, force: bool = False, quiet: bool = False) -> None:
@@ -60,7 +61,7 @@ def run_calibrate(input_spec: str, board: BoardConfig, out: Path, *, invert: boo
     board.validate()
     if max_views < 4:
         raise UserError(f"--max-views must be at least 4, got {max_views}")
-    source = open_frames(input_spec)
+    source = open_video(input_spec)
     out = Path(out)
     check_output_file(out, force=force)
     sidecar = out.with_suffix(".json")

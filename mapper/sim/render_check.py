@@ -16,9 +16,10 @@ from ramdesign.geometry import marker_corners_local
 from ramdesign.marker_image import marker_cells
 from ramdesign.transforms import transform_points
 
-from .camera import Camera
-from .render import Layer, RayMap, render_layers
-from .target import ALBEDO_INK, ALBEDO_PAPER, sticker_texture
+from mapper.camera import Camera
+from mapper.camera.rays import RayMap
+from mapper.sim.render import Layer, render_layers
+from mapper.sim.target import ALBEDO_INK, ALBEDO_PAPER, sticker_texture
 
 
 def _edge_truth_u(cam: Camera, T: np.ndarray, p0: np.ndarray, p1: np.ndarray, rows: np.ndarray) -> np.ndarray:

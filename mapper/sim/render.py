@@ -1,6 +1,6 @@
 """The metrological renderer: planar textured layers seen through a distorted camera, area-integrated.
 
-Every pixel looks up its own undistorted ray and the ray's Jacobian (``RayMap``, computed once per camera),
+Every pixel looks up its own undistorted ray and the ray's Jacobian (``camera.rays.RayMap``, computed once per camera),
 so lens distortion is applied exactly; each planar layer (a body face, a sticker) maps rays to its plane by a
 homography, and ``coverage`` integrates the layer's piecewise-constant texture over the pixel's footprint in
 closed form. Back faces are culled; the body is convex, so front layers never overlap except a sticker lying
@@ -16,8 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camera import Camera
-from .coverage import grid_integral, polygon_coverage
+from mapper.camera import Camera
+from mapper.camera.rays import RayMap
+from mapper.sim.pixel_area import grid_integral, polygon_coverage
 
 
 @dataclass(frozen=True)
@@ -63,34 +64,6 @@ class Layer:
     name: str
     T_ram_layer: np.ndarray
     texture: GridTexture | PolygonTexture
-
-
-@dataclass
-class RayMap:
-    """Per-pixel undistorted rays and their Jacobians d xy / d uv for one camera, as (H,W) component planes.
-
-    Computed once per camera (a Newton solve per pixel); each frame then only applies homographies.
-    """
-
-    camera: Camera
-    x: np.ndarray = field(repr=False)
-    y: np.ndarray = field(repr=False)
-    J: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(repr=False)   # J00, J01, J10, J11
-
-    @classmethod
-    def of(cls, camera: Camera, *, jacobians: bool = True) -> "RayMap":
-        """``jacobians=False`` skips J (the corner refiner needs only the rays): about half the time."""
-        v, u = np.mgrid[0:camera.height, 0:camera.width].astype(float)
-        uv = np.stack([u, v], axis=-1)
-        if jacobians:
-            xy, J = camera.unproject(uv, jacobian=True)
-            comps = tuple(np.ascontiguousarray(J[..., i, j]) for i in range(2) for j in range(2))
-        else:
-            xy, comps = camera.unproject(uv), ()
-        return cls(camera, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), comps)
-
-    def ensure(self, boxes) -> None:
-        """Every pixel's ray is already there (the interface of ``rays.LazyRays``, which fills on demand)."""
 
 
 def _bbox(camera: Camera, T_cam_layer: np.ndarray, outline: np.ndarray, margin: int = 2):

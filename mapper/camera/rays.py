@@ -1,37 +1,31 @@
-"""Undistorted rays of the pixels the corner refiner looks at, computed on first use, tile by tile.
+"""Undistorted rays of pixels: every pixel up front with its Jacobian (``RayMap``, what the renderer needs), or
+only the pixels the corner refiner looks at, computed on first use tile by tile (``LazyRays``).
 
-Why not ``render.RayMap``: that undistorts every pixel up front (0.8 s at 1280x720), which is most of a short
+Why two: ``RayMap`` undistorts every pixel up front (0.8 s at 1280x720), which is most of a short
 ``ram estimate`` run, while the refiner only ever reads bands round the markers, and a tracked target keeps
-to the same part of the image. Here a tile is undistorted the first time a band touches it and kept.
+to the same part of the image. ``LazyRays`` undistorts a tile the first time a band touches it and keeps it.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
-from .camera import Camera
+from mapper.camera import Camera
 
 TILE_PX = 32
 
 
 def undistort_pixels(camera: Camera, uv: np.ndarray) -> np.ndarray:
-    """``camera.unproject(uv)`` for (n,2) pixels: compiled when numba is there (``undistort_kernel``); else
-    the numpy Newton started from OpenCV's approximate undistortion (two steps to 1e-14 instead of four or
-    five)."""
-    from .projection import pixels_to_normalized, undistort_normalized
-    from .undistort_kernel import undistort_kernel
+    """``camera.unproject(uv)`` for (n,2) pixels, compiled (``undistort_kernel``)."""
+    from mapper.camera.projection import pixels_to_normalized
+    from mapper.camera.undistort_kernel import undistort_kernel
 
     xy_d = pixels_to_normalized(uv, camera.K)
-    if undistort_kernel is not None:
-        out = np.empty_like(xy_d)
-        undistort_kernel(np.ascontiguousarray(xy_d), camera.dist14, 30, 1e-14, out)
-        return out
-    import cv2
-
-    start = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.dist).reshape(-1, 2)
-    if not np.all(np.isfinite(start)):
-        start = None
-    return undistort_normalized(xy_d, camera.dist14, start=start)
+    out = np.empty_like(xy_d)
+    undistort_kernel(np.ascontiguousarray(xy_d), camera.dist14, 30, 1e-14, out)
+    return out
 
 
 class LazyRays:
@@ -80,3 +74,31 @@ class LazyRays:
     @property
     def tiles_done(self) -> int:
         return int(self._done.sum())
+
+
+@dataclass
+class RayMap:
+    """Per-pixel undistorted rays and their Jacobians d xy / d uv for one camera, as (H,W) component planes.
+
+    Computed once per camera (a Newton solve per pixel); each frame then only applies homographies.
+    """
+
+    camera: Camera
+    x: np.ndarray = field(repr=False)
+    y: np.ndarray = field(repr=False)
+    J: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(repr=False)   # J00, J01, J10, J11
+
+    @classmethod
+    def of(cls, camera: Camera, *, jacobians: bool = True) -> "RayMap":
+        """``jacobians=False`` skips J (the corner refiner needs only the rays): about half the time."""
+        v, u = np.mgrid[0:camera.height, 0:camera.width].astype(float)
+        uv = np.stack([u, v], axis=-1)
+        if jacobians:
+            xy, J = camera.unproject(uv, jacobian=True)
+            comps = tuple(np.ascontiguousarray(J[..., i, j]) for i in range(2) for j in range(2))
+        else:
+            xy, comps = camera.unproject(uv), ()
+        return cls(camera, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), comps)
+
+    def ensure(self, boxes) -> None:
+        """Every pixel's ray is already there (the interface of ``rays.LazyRays``, which fills on demand)."""

@@ -19,19 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ramdesign.transforms import R_from_r
+from ramdesign.transforms import R_from_r, skew
 
-from .projection import distort, project
+from mapper.camera.projection import distort, project
+from mapper.solve import robust
 
 INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
-
-
-def _skew(p: np.ndarray) -> np.ndarray:
-    """(...,3) -> (...,3,3) matrices [p]x with [p]x q = p x q."""
-    z = np.zeros(p.shape[:-1])
-    return np.stack([np.stack([z, -p[..., 2], p[..., 1]], -1),
-                     np.stack([p[..., 2], z, -p[..., 0]], -1),
-                     np.stack([-p[..., 1], p[..., 0], z], -1)], -2)
 
 
 def _exp_batch(w: np.ndarray) -> np.ndarray:
@@ -76,9 +69,9 @@ def corner_residuals(P: Problem, *, jacobians: bool = True):
     uv, Jp = project(pc, P.K, P.dist, jacobian=True)          # (O,4,2), (O,4,2,3)
     r = uv - P.uv
     # R_f <- Exp(w) R_f moves R_f p_m (not the translation): d p_c / d w = -[R_f p_m]x
-    Jf = np.concatenate([np.einsum("okab,okbc->okac", Jp, -_skew(pc - tf[:, None, :])), Jp], axis=-1)
+    Jf = np.concatenate([np.einsum("okab,okbc->okac", Jp, -skew(pc - tf[:, None, :])), Jp], axis=-1)
     JpR = np.einsum("okab,obc->okac", Jp, Rf)
-    Jm = np.concatenate([np.einsum("okab,okbc->okac", JpR, -_skew(q)), JpR], axis=-1)
+    Jm = np.concatenate([np.einsum("okab,okbc->okac", JpR, -skew(q)), JpR], axis=-1)
     Ji = _intrinsics_jacobian(pc, P.K, P.dist) if P.refine_intrinsics else None
     return r, Jf, Jm, Ji
 
@@ -122,9 +115,8 @@ def apply_step(P: Problem, d_frames: np.ndarray, d_markers: np.ndarray, d_intr: 
 
 
 def huber_weights(r: np.ndarray, delta: float) -> np.ndarray:
-    """(O,4) IRLS weights of the per-corner residual norms."""
-    n = np.linalg.norm(r, axis=-1)
-    return np.where(n <= delta, 1.0, delta / np.maximum(n, 1e-12))
+    """(O,4) IRLS weights of the per-corner residual norms (``robust.huber_weight``)."""
+    return robust.huber_weights(np.linalg.norm(r, axis=-1), delta)
 
 
 @dataclass
@@ -139,17 +131,25 @@ class Normal:
     cost: float
 
 
-def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
-    r, Jf, Jm, Ji = corner_residuals(P)
-    F, M = len(P.R_f), len(P.R_m)
-    a = P.active.astype(float)[:, None] * w                    # (O,4)
+def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
+    """Where each observation's marker pose sits among the global unknowns (markers but the root, then the
+    intrinsics): cols (O,6) (the root's columns point at a dummy slot G), G, and the number of intrinsics."""
+    M = len(P.R_m)
     nI = 9 if P.refine_intrinsics else 0
     G = 6 * (M - 1) + nI
-    col0 = np.full(M, G, int)                                  # the root's columns go to a dummy slot
+    col0 = np.full(M, G, int)
     others = [m for m in range(M) if m != P.root]
     col0[others] = 6 * np.arange(len(others))
-    cols = col0[P.obs_m][:, None] + np.arange(6)[None, :]      # (O,6)
+    cols = col0[P.obs_m][:, None] + np.arange(6)[None, :]
     cols[P.obs_m == P.root] = G
+    return cols, G, nI
+
+
+def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
+    r, Jf, Jm, Ji = corner_residuals(P)
+    F = len(P.R_f)
+    a = P.active.astype(float)[:, None] * w                    # (O,4)
+    cols, G, nI = global_columns(P)
     wr = a[..., None] * r                                      # weighted residuals (O,4,2)
     U = np.zeros((F, 6, 6))
     np.add.at(U, P.obs_f, np.einsum("okrp,ok,okrq->opq", Jf, a, Jf))
@@ -248,20 +248,13 @@ def cluster_covariance(P: Problem, w: np.ndarray, clusters: np.ndarray) -> np.nd
     """
     ne = normal_equations(P, w, 0.0)
     r, Jf, Jm, Ji = corner_residuals(P)
-    F, M = len(P.R_f), len(P.R_m)
-    G = ne.S.shape[0]
+    F = len(P.R_f)
     a = P.active.astype(float)[:, None] * w
     wr = a[..., None] * r
-    nI = 9 if P.refine_intrinsics else 0
-    col0 = np.full(M, G, int)
-    others = [m for m in range(M) if m != P.root]
-    col0[others] = 6 * np.arange(len(others))
-    cols = col0[P.obs_m][:, None] + np.arange(6)[None, :]
-    cols[P.obs_m == P.root] = G
+    cols, G, nI = global_columns(P)
     bgf = np.zeros((F, G + 1))
     np.add.at(bgf, (P.obs_f[:, None], cols), np.einsum("okrp,okr->op", Jm, wr))
     if nI:
-        bgf[:, G - nI:G] += 0.0
         np.add.at(bgf, (P.obs_f[:, None], np.arange(G - nI, G)[None, :]), np.einsum("okrp,okr->op", Ji, wr))
     bgf = bgf[:, :G]
     s_f = bgf - np.einsum("fgi,fij,fj->fg", ne.W, ne.Uinv, ne.bf)      # reduced score per frame

@@ -11,9 +11,9 @@ import numpy as np
 from ramdesign.atomic import check_output_dir, staged_dir
 from ramdesign.errors import UserError
 
-from .camera import Camera, thesis_webcam
-from .simulate import SimConfig, Simulator
-from .target import TargetModel
+from mapper.camera import Camera, thesis_webcam
+from mapper.sim.simulate import SimConfig, Simulator
+from mapper.sim.target import TargetModel
 
 
 def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict]:

@@ -1,0 +1,45 @@
+"""numba compilation for the project's kernels, with a cache that knows what each kernel calls.
+
+Why not plain ``numba.njit(cache=True)``: numba keys a cached kernel by the source of the file it is defined
+in, but a compiled call to a function of another file (``undistort_kernel.distort_one`` from the pose LM,
+say) is built into the caller's machine code. After an edit to the callee, the caller's cache still
+matches its own file, and the old code would run, silently. ``njit(deps=...)`` puts the cache in a folder
+named by a hash of the kernel's own file and of every module it calls, so an edit anywhere in that set
+compiles afresh. numba is a hard dependency; the numpy oracles the kernels are tested against live in
+``tests/oracles.py``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import os
+from pathlib import Path
+from types import ModuleType
+
+import numba
+
+
+def _cache_dir(files: list[str]) -> str:
+    h = hashlib.sha256()
+    for f in sorted(set(files)):
+        h.update(Path(f).read_bytes())
+    key = "numba-" + h.hexdigest()[:16]
+    home = Path(files[0]).parent / "__pycache__"
+    if os.access(home if home.exists() else home.parent, os.W_OK):
+        return str(home / key)
+    return str(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "ram-toolkit" / key)
+
+
+def njit(fn=None, *, deps: tuple[ModuleType, ...] = (), **options):
+    """``numba.njit(cache=True, nogil=True, **options)``, cached under a key of ``fn``'s file and ``deps``'
+    files (the modules whose compiled functions ``fn`` calls). Usable as ``@njit`` or ``@njit(deps=(m,))``."""
+    def wrap(f):
+        files = [inspect.getsourcefile(f)] + [inspect.getsourcefile(m) for m in deps]
+        old = numba.config.CACHE_DIR
+        numba.config.CACHE_DIR = _cache_dir(files)      # read once, when the dispatcher sets up its cache
+        try:
+            return numba.njit(cache=True, nogil=True, **options)(f)
+        finally:
+            numba.config.CACHE_DIR = old
+    return wrap if fn is None else wrap(fn)
