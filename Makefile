@@ -7,7 +7,7 @@ SUDO   := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 # Debian packages the tests need: pdftoppm (PDF -> pixels) and PrusaSlicer's command line.
 DEBS   := poppler-utils prusa-slicer
 
-.PHONY: demo test debs clean bench pyc
+.PHONY: demo test test-fast debs clean bench pyc
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,10 @@ demo: $(STAMP) pyc
 
 test: $(STAMP) debs pyc
 	$(PY) -m pytest -q -n 2 --dist loadfile
+
+# The inner loop: everything but the tests marked slow (CAD, rendered videos, PDFs), under a minute.
+test-fast: $(STAMP) pyc
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 bench: $(STAMP) pyc
 	$(PY) bench/run_all.py

@@ -30,7 +30,7 @@ VARIANTS = {
     "handheld450": ({}, ["--trajectory", "handheld", "--frames", "450"]),
     "edge80_6x6": (dict(edge_mm=80.0, marker_mm=62.0, dictionary="DICT_6X6_250", first_id=20),
                    ["--trajectory", "orbit", "--frames", "450", "--distance-m", "0.35,0.7"]),
-    "far_noisy": ({}, ["--trajectory", "orbit", "--frames", "450", "--distance-m", "0.7,1.2", "--noise", "3",
+    "far_noisy": ({}, ["--trajectory", "orbit", "--frames", "450", "--distance-m", "0.7,1.2", "--noise-sigma-dn", "3",
                        "--seed", "5"]),
 }
 

@@ -38,8 +38,8 @@ def main() -> None:
     cv2.setNumThreads(1)
 
     cfg = DesignConfig().validate()
-    model = TargetModel.from_map(cfg, cfg.design_map()).as_built(np.random.default_rng(0), sticker_mm=0.8,
-                                                                  sticker_deg=0.8)
+    model = TargetModel.from_map(cfg, cfg.design_map()).as_built(np.random.default_rng(0), offset_rms_mm=0.8,
+                                                                  turn_rms_deg=0.8)
     cam = thesis_webcam()
     t0 = time.perf_counter()
     sim = Simulator(model, cam, SimConfig(trajectory="orbit", frames=450))

@@ -17,8 +17,11 @@ from estimator.poses_csv import read_poses
 
 
 def read_stations_file(path: Path) -> list[tuple[int, int]]:
+    """(first_frame, last_frame) per line of a stations file; '#' starts a comment."""
+    from ramdesign.userfiles import read_text
+
     out = []
-    for line in Path(path).read_text().splitlines():
+    for line in read_text(path, "stations file", "give a text file of 'first_frame,last_frame' lines").splitlines():
         line = line.split("#")[0].strip()
         if not line:
             continue
@@ -39,10 +42,10 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
     frames, valid, t, R, n_markers = ps.frames, ps.valid, ps.t, ps.R, ps.n_markers
     truth_T = None
     if truth is not None:
-        tj = json.loads(Path(truth).read_text())
-        truth_T = {int(f["frame"]): np.array(f["T_cam_ram"]) for f in tj.get("frames", [])}
-        if not truth_T:
-            raise UserError(f"{truth}: no frames with T_cam_ram: give the truth.json of ram simulate")
+        from mapper.sim.scoring import load_truth
+
+        tj = load_truth(truth)
+        truth_T = {int(f["frame"]): np.array(f["T_cam_ram"], float) for f in tj["frames"]}
         if map_path is not None:
             # a measured map has its own frame (aligned to the design, not to the fabricated target): compare
             # in it, through the rigid fit of its corners onto the true ones
@@ -93,7 +96,9 @@ def _align_map(map_path: Path, truth_json: dict, truth_path: Path) -> np.ndarray
     from ramdesign.markermap import MarkerMap
     from ramdesign.transforms import rigid_fit
 
-    true = {int(k): np.asarray(v, float) for k, v in truth_json.get("markers", {}).items()}
+    from mapper.sim.scoring import truth_markers
+
+    true = truth_markers(truth_json)
     mm = MarkerMap.load(map_path)
     common = [i for i in mm.ids if i in true]
     if len(common) < 2:

@@ -104,7 +104,10 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
 
         run_check(tmp / "poses.csv", truth=tmp / "stations" / "truth.json", report=tmp / "check_report", quiet=True,
                   map_path=tmp / "map.yml")
+        from ramdesign.provenance import provenance
+
         summary = {
+            "provenance": provenance(),
             "map": {"ours": {"rms_mm": m_ours["rms_mm"], "scale_ppm": m_ours["scale_ppm"], "time_s": map_s},
                     "opencv": {"rms_mm": m_base["rms_mm"], "scale_ppm": m_base["scale_ppm"], "time_s": base_map_s}},
             "stations": {"ours": s_ours | {"ms_per_frame": float(np.median(t_ours) * 1000)},

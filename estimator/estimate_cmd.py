@@ -20,7 +20,7 @@ from estimator import poses_csv
 
 def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *, force: bool = False,
                  quiet: bool = False, handeye: Path | None = None, tcp_offset_m=None, refine: bool = True) -> dict:
-    from tqdm import tqdm
+    from ramdesign.progress import bar as progress_bar
 
     mm = MarkerMap.load(Path(map_path))
     camera = Camera.load(camera_path)
@@ -54,7 +54,7 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     buf = io.StringIO() if not to_stdout else None
     writer = csv.writer(sys.stdout if to_stdout else buf, lineterminator="\n")
     writer.writerow(poses_csv.header(tcp=T_base_tcp is not None))
-    bar = tqdm(total=source.count or None, desc="tracking", unit="frame", disable=quiet or to_stdout, file=sys.stderr)
+    bar = progress_bar(total=source.count or None, desc="tracking", enabled=not (quiet or to_stdout))
     try:
         for k, gray in frames:
             res = tracker.track(k, gray)

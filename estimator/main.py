@@ -23,8 +23,11 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     import importlib
 
+    from ramdesign import __version__
+
     parser = OneLineParser(
         prog="ram", description="RAM toolkit: design, print, map and track a Rhombicuboctahedron ArUco Mapper.")
+    parser.add_argument("--version", action="version", version=f"ram-toolkit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     for name in COMMAND_MODULES:
         try:
@@ -43,12 +46,15 @@ def main(argv: list[str] | None = None) -> int:
     # OpenCV's own warnings (video back-ends probing a missing camera...) would add lines to our one-line errors
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "run", None):
         parser.print_help()
         return 2
     from ramdesign.errors import UserError
+    from ramdesign.provenance import set_command
 
+    set_command(argv)
     try:
         return int(args.run(args) or 0)
     except UserError as e:
@@ -57,6 +63,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"ram {args.command}: interrupted; no output was written", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as e:
+        if e.name and e.name.split(".")[0] not in ("ramdesign", "mapper", "estimator"):
+            print(f"ram {args.command}: error: the Python package {e.name} is missing from this installation: "
+                  "reinstall the toolkit (pip install ram-toolkit, or make demo)", file=sys.stderr)
+            return 1
+        raise
+    except Exception:
+        # a bug: the traceback is for us, and the status must say it failed
+        import traceback
+
+        traceback.print_exc()
+        return 1
 
 
 def run() -> None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from ramdesign.errors import UserError
 from ramdesign.transforms import R_from_quat, quat_from_R
+from ramdesign.userfiles import read_text
 
 COLUMNS = ["frame", "time_s", "n_markers", "marker_ids", "reproj_rms_px", "tx_m", "ty_m", "tz_m",
            "qw", "qx", "qy", "qz", "sigma_pos_mm", "sigma_rot_deg"]
@@ -66,13 +67,11 @@ class Poses:
 def read_poses(path: Path) -> Poses:
     """Read a poses.csv; UserError naming the file and the first bad line for anything else."""
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path} not found: give the poses CSV that ram estimate wrote")
+    text = read_text(path, "poses CSV", "give the poses CSV that ram estimate wrote")
     try:
-        with open(path, newline="", errors="strict") as fh:
-            rows = list(csv.DictReader(fh))
-    except (UnicodeDecodeError, csv.Error):
-        raise UserError(f"{path}: not a text CSV file: give the poses CSV that ram estimate wrote") from None
+        rows = list(csv.DictReader(text.splitlines()))
+    except csv.Error:
+        raise UserError(f"{path}: not a CSV file: give the poses CSV that ram estimate wrote") from None
     if not rows or any(c not in rows[0] for c in COLUMNS):
         raise UserError(f"{path}: not a ram estimate poses CSV (it needs the columns {', '.join(COLUMNS)})")
     n = len(rows)

@@ -88,6 +88,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="map file to write (.yml)")
     p.add_argument("--force", action="store_true")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--verbose", action="store_true", help="print the bundle adjustment's iterations")
     p.set_defaults(run=run_map)
 
     p = sub.add_parser("simulate", help="render a synthetic video with exact ground truth", description=HELP,
@@ -105,11 +106,11 @@ def register(sub) -> None:
                    help="RMS sticker turn, degrees; pocket tilt is half of it (default 0.8)")
     p.add_argument("--print-scale", type=float, default=1.0, help="scale of the printed body (default 1)")
     p.add_argument("--distance-m", type=_pair, help="camera distance range MIN,MAX in meters")
-    p.add_argument("--noise", type=float, default=2.0, help="read noise sigma, grey levels (default 2)")
+    p.add_argument("--noise-sigma-dn", type=float, default=2.0, help="read noise sigma, grey levels (default 2)")
     p.add_argument("--blur-px", type=_pair, default=(0.4, 1.0), help="optical blur sigma range MIN,MAX (default 0.4,1.0)")
-    p.add_argument("--motion-blur", type=float, default=0.0,
-                   help="shutter-open share of the frame interval for motion blur (default 0; handheld 0.15)")
-    p.add_argument("--occluders", type=float, default=0.0, help="probability of an occluder per frame (default 0)")
+    p.add_argument("--exposure-fraction", type=float, default=0.0,
+                   help="motion blur: shutter-open share of the frame interval (default 0; handheld 0.15)")
+    p.add_argument("--occluder-prob", type=float, default=0.0, help="probability of an occluder per frame (default 0)")
     p.add_argument("--jpeg-quality", type=int, default=92, help="MJPEG quality (default 92)")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--force", action="store_true")
@@ -150,7 +151,7 @@ def run_map(args) -> int:
 
     work(args.input, args.camera, args.marker_mm, args.dictionary, out=args.out, design=args.design,
          refine_intrinsics=args.refine_intrinsics, report=args.report, force=args.force, quiet=args.quiet,
-         workers=args.workers, start_method="fork")   # a fresh command has run no OpenCV threads yet: fork is safe
+         verbose=args.verbose, workers=args.workers)
     return 0
 
 
@@ -161,7 +162,7 @@ def run(args) -> int:
     cfg = SimConfig(trajectory=args.trajectory, frames=args.frames, seed=args.seed, target_seed=args.target_seed,
                     as_built_mm=args.as_built_mm,
                     as_built_deg=args.as_built_deg, print_scale=args.print_scale, distance_m=args.distance_m,
-                    n_stations=args.stations, noise_sigma_dn=args.noise, blur_px=tuple(args.blur_px),
-                    exposure_fraction=args.motion_blur, occluder_prob=args.occluders, jpeg_quality=args.jpeg_quality)
+                    n_stations=args.stations, noise_sigma_dn=args.noise_sigma_dn, blur_px=tuple(args.blur_px),
+                    exposure_fraction=args.exposure_fraction, occluder_prob=args.occluder_prob, jpeg_quality=args.jpeg_quality)
     run_simulate(args.design, args.camera, cfg, args.out, force=args.force, quiet=args.quiet)
     return 0

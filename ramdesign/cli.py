@@ -6,10 +6,12 @@ import argparse
 from pathlib import Path
 
 HELP = """Design a RAM target: CAD (STEP/STL), bed-sized printable parts, exact-scale face sheets (PDF),
-the as-designed marker map (ArUco MarkerMap YAML) and a preview picture.
+the as-designed marker map (ArUco MarkerMap YAML), a preview picture and simulation assets.
 
 Writes into --out: ram.step, ram.stl, parts/*.stl + parts/README.md, faces.pdf, design.yml, design.json,
-preview.png. All sizes in millimetres; the map file is in meters (as ArUco's)."""
+preview.png, ram.glb and ram.obj (+ material.mtl and texture: the markers textured where the design map puts
+them) and mujoco/ram.xml (a MuJoCo body with the shell's mass and inertia); with --print-markers also
+ram_2color.3mf and parts/*.3mf. All sizes in millimetres; the map file is in meters (as ArUco's)."""
 
 
 def _bed(text: str) -> tuple[float, float, float]:
@@ -33,6 +35,11 @@ def register(sub) -> None:
     p.add_argument("--paper", default="A4", type=str.upper, choices=["A4", "LETTER"], help="sheet size (default A4)")
     p.add_argument("--wall-mm", type=float, default=4.0, help="shell wall thickness (default 4)")
     p.add_argument("--base-mm", type=float, default=8.0, help="base plate thickness, flange side (default 8)")
+    p.add_argument("--pocket-depth-mm", type=float, default=0.5,
+                   help="depth of the sticker pocket in each square face (default 0.5)")
+    p.add_argument("--pocket-rim-mm", type=float, default=1.5,
+                   help="material between a pocket and its face's edges; the tile is edge - 2 rims (default 1.5)")
+    p.add_argument("--pin-mm", type=float, default=3.0, help="diameter of the seam dowel pins (default 3)")
     p.add_argument("--sticker-mm", type=float, default=0.1,
                    help="printed tile thickness; the map puts markers on the tile surface in the 0.5 mm pocket (default 0.1)")
     p.add_argument("--bed-mm", type=_bed, default=(250.0, 210.0, 210.0),
@@ -53,6 +60,7 @@ def run(args) -> int:
 
     cfg = DesignConfig(edge_mm=args.edge_mm, marker_mm=args.marker_mm, dictionary=args.dictionary,
                        first_id=args.first_id, paper=args.paper, wall_mm=args.wall_mm, base_mm=args.base_mm,
+                       pocket_depth_mm=args.pocket_depth_mm, pocket_rim_mm=args.pocket_rim_mm, pin_mm=args.pin_mm,
                        sticker_mm=args.sticker_mm, bed_mm=tuple(args.bed_mm), print_markers=args.print_markers,
                        nozzle_mm=args.nozzle_mm)
     run_design(cfg, args.out, force=args.force, quiet=args.quiet)

@@ -15,7 +15,7 @@ import numpy as np
 from .dictionaries import MarkerDictionary, resolve_dictionary
 from .errors import UserError
 from .geometry import (MARKER_FACES, RamGeometry, T_ram_face, inset_polyhedron, marker_corners_local,
-                       truncated_rhombicuboctahedron)
+                       cut_rhombicuboctahedron)
 from .transforms import transform_points
 from .markermap import MarkerMap
 
@@ -132,7 +132,7 @@ class DesignConfig:
 
     @cached_property
     def geometry(self) -> RamGeometry:
-        return truncated_rhombicuboctahedron(self.edge_mm)
+        return cut_rhombicuboctahedron(self.edge_mm)
 
     def marker_ids(self) -> dict[str, int]:
         """Face name -> marker id."""

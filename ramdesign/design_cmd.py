@@ -162,7 +162,10 @@ def design_summary(cfg: DesignConfig, shell_volume_mm3: float, infos: list[dict]
         key = "-".join(sorted((kinds[a], kinds[b])))
         by_pair.setdefault(key, []).append(ang)
     ids = cfg.marker_ids()
+    from .provenance import provenance
+
     return {
+        "provenance": provenance(),
         "units": {"lengths": "mm", "map": "m", "angles": "deg", "mass": "g"},
         "parameters": cfg.to_dict(),
         "dictionary": {"opencv": cfg.dict_info.cv_name, "aruco": cfg.dict_info.file_name,
@@ -188,6 +191,13 @@ def design_summary(cfg: DesignConfig, shell_volume_mm3: float, infos: list[dict]
 
 def run_design(cfg: DesignConfig, out: Path, *, force: bool = False, quiet: bool = False) -> dict:
     """Validate, build everything into a staging folder, then move it onto ``out``. Returns the summary."""
+    cfg.validate()                  # bad input fails before the CAD kernel loads (2 s)
+    out = Path(out)
+    check_output_dir(out, force=force)
+    from .split import group_cells, seam_pins
+
+    groups = group_cells(cfg)            # raises for a bed too small, still before the CAD kernel loads
+    pins = seam_pins(cfg, groups)
     import build123d  # noqa: F401  (load the CAD kernel before the first progress line)
     import cv2
     import trimesh  # noqa: F401
@@ -195,13 +205,6 @@ def run_design(cfg: DesignConfig, out: Path, *, force: bool = False, quiet: bool
     from .cad import build_body, export_mesh_and_step
     from .preview import render_preview
     from .sheets import write_face_sheets
-    from .split import group_cells, seam_pins
-
-    cfg.validate()
-    out = Path(out)
-    check_output_dir(out, force=force)
-    groups = group_cells(cfg)
-    pins = seam_pins(cfg, groups)
     with staged_dir(out) as tmp:
         _say(f"[1/5] body: {len(MARKER_FACES)} marker faces, {len(groups)} part group(s), {len(pins)} seam pins",
              quiet)

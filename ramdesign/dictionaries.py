@@ -29,7 +29,7 @@ _CV_TO_ARUCO_LIB = {
     "DICT_APRILTAG_36h11": "TAG36h11",
 }
 # Codes per dictionary and marker bits, so that validation needs no OpenCV import (kept in step with
-# OpenCV by tests/test_dictionaries.py).
+# OpenCV by tests/test_config.py::test_dictionary_table_matches_opencv).
 _SIZES = {
     "DICT_4X4_50": (4, 50), "DICT_4X4_100": (4, 100), "DICT_4X4_250": (4, 250), "DICT_4X4_1000": (4, 1000),
     "DICT_5X5_50": (5, 50), "DICT_5X5_100": (5, 100), "DICT_5X5_250": (5, 250), "DICT_5X5_1000": (5, 1000),

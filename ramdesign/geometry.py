@@ -1,4 +1,4 @@
-"""Pure geometry of the truncated rhombicuboctahedron: vertices, faces, marker frames, dihedral angles.
+"""Pure geometry of the RAM body, a rhombicuboctahedron cut at its base: vertices, faces, marker frames, dihedral angles.
 
 All lengths in millimetres, all poses as (4,4) homogeneous matrices named ``T_a_b`` (maps b-coordinates
 into frame a), in the RAM frame of ``docs/conventions.md``: origin at the centre of the octagonal base,
@@ -53,7 +53,7 @@ class Face:
 
 @dataclass(frozen=True)
 class RamGeometry:
-    """The truncated rhombicuboctahedron of edge ``edge_mm`` in the RAM frame."""
+    """The cut rhombicuboctahedron of edge ``edge_mm`` in the RAM frame."""
 
     edge_mm: float
     faces: tuple[Face, ...] = field(repr=False)
@@ -139,7 +139,7 @@ def polyhedron_faces(points: np.ndarray, *, tol: float = 1e-6) -> list[tuple[np.
     return out
 
 
-def truncated_rhombicuboctahedron(edge_mm: float) -> RamGeometry:
+def cut_rhombicuboctahedron(edge_mm: float) -> RamGeometry:
     """Build the RAM body geometry for edge length ``edge_mm`` (> 0)."""
     if not (edge_mm > 0 and math.isfinite(edge_mm)):
         raise ValueError(f"edge_mm must be a positive number, got {edge_mm!r}")

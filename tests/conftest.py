@@ -1,4 +1,5 @@
-"""Shared fixtures: seeded generators and the two design configurations the issue names."""
+"""Shared fixtures: seeded generators, the two design configurations the issue names, and the default
+design built once per session (its CAD takes seconds)."""
 
 import numpy as np
 import pytest
@@ -16,3 +17,13 @@ def rng():
 @pytest.fixture(params=["default", "alt"])
 def any_config(request) -> DesignConfig:
     return (DesignConfig() if request.param == "default" else DesignConfig(**ALT)).validate()
+
+
+@pytest.fixture(scope="session")
+def default_design(tmp_path_factory):
+    """(config, output folder, summary) of ``ram design`` with the defaults, built once per test process."""
+    from ramdesign.design_cmd import run_design
+
+    cfg = DesignConfig().validate()
+    out = tmp_path_factory.mktemp("default_design") / "design"
+    return cfg, out, run_design(cfg, out, quiet=True)

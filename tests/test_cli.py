@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -62,14 +61,15 @@ def test_unwritable_and_occupied_outputs(tmp_path):
     assert res.returncode == 2 and "cannot write" in res.stderr
 
 
+@pytest.mark.slow
 def test_interrupt_leaves_no_partial_output(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([*RAM, "design", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    # wait until it is busy building (the first progress line), then press Ctrl-C
+    # wait until it is busy building (the first progress line; its staging folder exists), then press Ctrl-C
     first = proc.stderr.readline()
     assert first.startswith("[1/5]")
-    time.sleep(0.5)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.tmp-")]
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -78,6 +78,7 @@ def test_interrupt_leaves_no_partial_output(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == []
 
 
+@pytest.mark.slow
 def test_force_replaces_atomically(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

@@ -20,9 +20,13 @@ from ramdesign.markermap import MarkerMap
 from ramdesign.split import BED_MARGIN_MM
 
 
+pytestmark = pytest.mark.slow   # builds CAD, renders video or PDFs
+
 @pytest.fixture(scope="module", params=["default", "alt"])
 def built(request, tmp_path_factory):
-    cfg = (DesignConfig() if request.param == "default" else DesignConfig(**ALT)).validate()
+    if request.param == "default":
+        return request.getfixturevalue("default_design")
+    cfg = DesignConfig(**ALT).validate()
     out = tmp_path_factory.mktemp(request.param) / "design"
     summary = run_design(cfg, out, quiet=True)
     return cfg, out, summary

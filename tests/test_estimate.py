@@ -13,6 +13,8 @@ from mapper.camera import Camera
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import r_from_R
 
+pytestmark = pytest.mark.slow   # builds CAD, renders video or PDFs
+
 RAM = [sys.executable, "-m", "estimator.main"]
 
 
@@ -76,7 +78,8 @@ def test_check_reports_stations_against_truth(stations, tmp_path):
     for s in out["stations"]:
         assert s["frames"] == 8
         assert s["accuracy"]["AP_mm"] < 0.15
-        assert s["repeatability"]["RP_mm"] >= s["repeatability"]["l_bar_mm"]
+        # 8 frames of one static pose: RP is a few tenths of a millimetre at these distances
+        assert 0.005 < s["repeatability"]["RP_mm"] < 0.5, s["repeatability"]
     assert (tmp_path / "rep" / "stations.png").stat().st_size > 0
     assert "P1" in res.stderr and "AP_mm" in res.stderr
 

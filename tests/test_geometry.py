@@ -8,13 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ramdesign.geometry import (MARKER_FACES, T_ram_face, dihedral_angles_deg, inset_polyhedron,
-                                marker_corners_local, polygon_volume_mm3, truncated_rhombicuboctahedron)
+                                marker_corners_local, polygon_volume_mm3, cut_rhombicuboctahedron)
 
 edges = st.floats(min_value=5.0, max_value=500.0, allow_nan=False)
 
 
 def test_face_counts_and_names():
-    g = truncated_rhombicuboctahedron(110.0)
+    g = cut_rhombicuboctahedron(110.0)
     kinds = [f.kind for f in g.faces]
     assert kinds.count("square") == 13
     assert kinds.count("triangle") == 4
@@ -26,7 +26,7 @@ def test_face_counts_and_names():
 @settings(max_examples=25, deadline=None)
 @given(edges)
 def test_extents_match_analytic(a):
-    g = truncated_rhombicuboctahedron(a)
+    g = cut_rhombicuboctahedron(a)
     v = np.vstack([f.vertices_mm for f in g.faces])
     ext = v.max(axis=0) - v.min(axis=0)
     assert ext[0] == pytest.approx(a * (1 + math.sqrt(2)), rel=1e-12)
@@ -39,7 +39,7 @@ def test_extents_match_analytic(a):
 @settings(max_examples=25, deadline=None)
 @given(edges)
 def test_every_edge_has_the_edge_length_and_volume_is_analytic(a):
-    g = truncated_rhombicuboctahedron(a)
+    g = cut_rhombicuboctahedron(a)
     for f in g.faces:
         L = np.linalg.norm(f.vertices_mm - np.roll(f.vertices_mm, -1, axis=0), axis=1)
         np.testing.assert_allclose(L, a, rtol=1e-12)
@@ -48,7 +48,7 @@ def test_every_edge_has_the_edge_length_and_volume_is_analytic(a):
 
 
 def test_dihedral_angles():
-    g = truncated_rhombicuboctahedron(110.0)
+    g = cut_rhombicuboctahedron(110.0)
     angles = dihedral_angles_deg(g)
     assert len(angles) == 36        # Euler: V - E + F = 2 with V = 20, F = 18
     kinds = {f.name: f.kind for f in g.faces}
@@ -65,7 +65,7 @@ def test_dihedral_angles():
 
 
 def test_faces_are_ccw_seen_from_outside():
-    g = truncated_rhombicuboctahedron(50.0)
+    g = cut_rhombicuboctahedron(50.0)
     for f in g.faces:
         v = f.vertices_mm
         n = np.sum(np.cross(v, np.roll(v, -1, axis=0)), axis=0)
@@ -75,7 +75,7 @@ def test_faces_are_ccw_seen_from_outside():
 
 @pytest.mark.parametrize("name", MARKER_FACES)
 def test_marker_frames(name):
-    g = truncated_rhombicuboctahedron(110.0)
+    g = cut_rhombicuboctahedron(110.0)
     f = g.by_name[name]
     T = T_ram_face(f)
     R = T[:3, :3]
@@ -99,7 +99,7 @@ def test_marker_corner_order_is_clockwise_seen_from_the_front():
 
 
 def test_inset_polyhedron():
-    g = truncated_rhombicuboctahedron(110.0)
+    g = cut_rhombicuboctahedron(110.0)
     hs = g.halfspaces()
     inner = inset_polyhedron(hs, np.full(len(hs), 4.0))
     assert len(inner) == 18
@@ -109,6 +109,6 @@ def test_inset_polyhedron():
 
 def test_rejects_bad_edge():
     with pytest.raises(ValueError, match="positive"):
-        truncated_rhombicuboctahedron(0.0)
+        cut_rhombicuboctahedron(0.0)
     with pytest.raises(ValueError, match="positive"):
-        truncated_rhombicuboctahedron(float("nan"))
+        cut_rhombicuboctahedron(float("nan"))

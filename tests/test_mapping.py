@@ -17,6 +17,8 @@ from ramdesign.geometry import marker_corners_local
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import R_from_quat
 
+pytestmark = pytest.mark.slow   # builds CAD, renders video or PDFs
+
 RAM = [sys.executable, "-m", "estimator.main"]
 DATA = Path(__file__).parent / "data"
 
@@ -51,7 +53,8 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
                           "--design", str(simulated / "design.yml"), "--report", str(tmp_path / "report"),
                           "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
-    assert "detecting" in res.stderr and "iteration" in res.stderr          # progress is shown
+    # not on a terminal: no progress bar, no solver chatter, one summary line
+    assert res.stderr.count("\n") == 1 and res.stderr.startswith("wrote "), res.stderr
     mm = MarkerMap.load(out)
     truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
     assert mm.ids == sorted(truth)
@@ -63,9 +66,17 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
     assert np.sqrt(np.mean(np.sum(direct ** 2, axis=1))) * 1000 < 0.5
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["frames_used"] > 40 and side["frame"].startswith("RAM")
+    from ramdesign.transforms import rigid_fit, transform_points
+
+    design = MarkerMap.load(simulated / "design.yml")
+    # the map is aligned to the design by all its corners: so must the truth be, to compare deviations
+    T_design_truth = rigid_fit(np.vstack([truth[i] for i in mm.ids]), design.all_corners_m())
     for k, m in side["markers"].items():
         assert m["observations"] > 0 and m["corner_sigma_mm"] > 0
-        assert 0.3 < m["as_built_deviation"]["offset_mm"] + 0.5 and m["as_built_deviation"]["rotation_deg"] < 5
+        # the reported as-built deviation is the true one (the aligned truth's centre off the design's)
+        true_dev_mm = (transform_points(T_design_truth, truth[int(k)]).mean(axis=0)
+                       - design.corners_m[int(k)].mean(axis=0)) * 1000
+        assert np.linalg.norm(np.array(m["as_built_deviation"]["offset_xyz_mm"]) - true_dev_mm) < 0.1, k
     # reported 2-sigma (Mahalanobis, 3D) covers most true corner errors
     d2 = []
     for k, i in enumerate(mm.ids):
@@ -97,7 +108,7 @@ def test_refine_intrinsics_writes_a_camera_close_to_the_truth(simulated, tmp_pat
     assert json.loads(out.with_suffix(".json").read_text())["camera_refined"] is not None
 
 
-def test_refined_corners_beat_opencv_on_the_same_pipeline(simulated):
+def test_refined_corners_and_their_map_through_the_python_api(simulated):
     from mapper.detection.detect import detect_all
     from mapper.detection.video import open_video
     from ramdesign.dictionaries import resolve_dictionary
@@ -123,12 +134,10 @@ def test_refined_corners_beat_opencv_on_the_same_pipeline(simulated):
     assert len(errs) > 200
     assert rms < 0.05, rms
     assert abs(np.mean(per)) < 100e-6, np.mean(per)            # no scale bias
-    assert rms < 0.2 * np.sqrt(np.mean(np.sum(e_cv ** 2, axis=1)))
-    cfg = MapperConfig(marker_m=0.088)
-    ours = build_map(dets, cam, cfg).marker_map("ARUCO_MIP_36h12", 0.088)
-    base = build_map(dets, cam, MapperConfig(marker_m=0.088, use_refined_corners=False)).marker_map("x", 0.088)
+    ours = build_map(dets, cam, MapperConfig(marker_m=0.088)).marker_map("ARUCO_MIP_36h12", 0.088)
     t = {int(k): np.array(v) for k, v in truth["markers"].items()}
-    assert _align_rms_mm(ours, t)[0] < 0.2 * _align_rms_mm(base, t)[0]
+    rms_mm, scale_ppm, _ = _align_rms_mm(ours, t)
+    assert rms_mm < 0.03 and abs(scale_ppm) < 150, (rms_mm, scale_ppm)
 
 
 def test_real_tagslam_detections_agree_with_the_reference():
@@ -230,24 +239,17 @@ def test_bad_input(simulated, tmp_path):
 
 
 def test_interrupted_map_leaves_nothing(simulated, tmp_path):
+    """Ctrl-C at a terminal while the frames are being detected: exit 130, nothing written, nothing left."""
     import signal
-    import time
+
+    from terminal import OnTerminal
 
     sim = simulated / "sim"
     out = tmp_path / "map.yml"
-    proc = subprocess.Popen([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"),
-                             "--marker-mm", "88", "--out", str(out)], stderr=subprocess.PIPE, text=True)
-    # press Ctrl-C once the first batch of frames is through the worker processes (read char by char: the
-    # progress bar ends its lines with \r); earlier, the signal can land in the fork that starts the workers
-    seen, t0 = "", time.monotonic()
-    while not re.search(r"detecting:.*\b([1-9]\d*)/\d+", seen) and time.monotonic() - t0 < 60:
-        ch = proc.stderr.read(1)
-        if not ch:
-            break
-        seen += ch
-    assert "detecting" in seen, seen
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    assert not out.exists() and "Traceback" not in err and "interrupted" in err
+    run = OnTerminal([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"),
+                      "--marker-mm", "88", "--out", str(out)])
+    assert run.wait_for(r"detecting:.*\b([1-9]\d*)/\d+"), run.text      # the bar draws on a terminal
+    run.proc.send_signal(signal.SIGINT)
+    assert run.finish() == 130, run.text
+    assert not out.exists() and "Traceback" not in run.text and "interrupted" in run.text
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

@@ -16,6 +16,8 @@ from ramdesign.markermap import MarkerMap
 from ramdesign.threemf import read_3mf_volumes
 
 
+pytestmark = pytest.mark.slow   # builds CAD, renders video or PDFs
+
 @pytest.fixture(scope="module")
 def printed(tmp_path_factory):
     cfg = DesignConfig(print_markers=True).validate()

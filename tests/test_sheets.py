@@ -9,6 +9,8 @@ import pytest
 
 from ramdesign.sheets import write_face_sheets
 
+pytestmark = pytest.mark.slow   # builds CAD, renders video or PDFs
+
 DPI = 300
 
 

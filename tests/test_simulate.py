@@ -74,7 +74,7 @@ def test_cli_writes_video_camera_and_truth(design, small_camera, tmp_path):
 
 def test_truth_corners_are_the_projection_of_the_truth_markers(design, small_camera):
     cam, _ = small_camera
-    model = _model(design, sticker_mm=0.8, sticker_deg=0.8)
+    model = _model(design, offset_rms_mm=0.8, turn_rms_deg=0.8)
     sim = Simulator(model, cam, SimConfig(frames=5))
     corners = {s.marker_id: s.corners_m() for s in model.stickers}
     for k in range(0, 5, 2):
@@ -124,14 +124,14 @@ def test_deterministic_for_a_seed(design, small_camera):
 
 def test_as_built_deviations_have_the_asked_size(design):
     base = _model(design)
-    built = base.as_built(np.random.default_rng(5), sticker_mm=1.0, sticker_deg=1.0)
+    built = base.as_built(np.random.default_rng(5), offset_rms_mm=1.0, turn_rms_deg=1.0)
     d_mm = [np.linalg.norm((b.T_ram_marker[:3, 3] - a.T_ram_marker[:3, 3])) * 1000
             for a, b in zip(base.stickers, built.stickers)]
     assert 0.4 < np.sqrt(np.mean(np.square(d_mm))) < 2.0
-    same = base.as_built(np.random.default_rng(5), sticker_mm=0.0, sticker_deg=0.0)
+    same = base.as_built(np.random.default_rng(5), offset_rms_mm=0.0, turn_rms_deg=0.0)
     for a, b in zip(base.stickers, same.stickers):
         np.testing.assert_allclose(a.corners_m(), b.corners_m(), atol=1e-15)
-    scaled = base.as_built(np.random.default_rng(5), sticker_mm=0.0, sticker_deg=0.0, scale=1.01)
+    scaled = base.as_built(np.random.default_rng(5), offset_rms_mm=0.0, turn_rms_deg=0.0, scale=1.01)
     s = scaled.stickers[5]
     assert np.linalg.norm(s.T_ram_marker[:3, 3]) == pytest.approx(1.01 * np.linalg.norm(base.stickers[5].T_ram_marker[:3, 3]))
     assert s.marker_m == base.stickers[5].marker_m       # paper markers keep their size

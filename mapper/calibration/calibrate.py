@@ -40,12 +40,13 @@ def detect_views(source: VideoSource, board: BoardConfig, *, invert: bool = Fals
                  progress: bool = True) -> tuple[list[BoardView], int]:
     """ChArUco corners in every frame; returns (views with enough corners, frames where markers were seen)."""
     import cv2
-    from tqdm import tqdm
+    from ramdesign.progress import bar
 
     det = cv2.aruco.CharucoDetector(board.cv_board())
     views, marker_frames = [], 0
-    for k, gray in tqdm(source, total=source.count, desc="detecting", unit="frame", disable=not progress,
-                        file=sys.stderr):
+    progress_bar = bar(total=source.count, desc="detecting", enabled=progress)
+    for k, gray in source:
+        progress_bar.update(1)
         if flip:
             gray = cv2.flip(gray, 1)
         if invert:
@@ -62,6 +63,7 @@ def detect_views(source: VideoSource, board: BoardConfig, *, invert: bool = Fals
         if np.linalg.matrix_rank(obj[:, :2] - obj[:, :2].mean(axis=0), tol=1e-6) < 2:
             continue
         views.append(BoardView(k, ids, pts))
+    progress_bar.close()
     return views, marker_frames
 
 

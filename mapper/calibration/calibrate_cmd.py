@@ -11,6 +11,7 @@ import numpy as np
 from ramdesign.atomic import check_output_dir, check_output_file, staged_dir, staged_files
 from ramdesign.config import PAPER_MM
 from ramdesign.errors import UserError
+from ramdesign.provenance import provenance
 
 from mapper.calibration.board import BoardConfig
 from mapper.calibration.board_pdf import write_board_pdf
@@ -78,7 +79,7 @@ def run_calibrate(input_spec: str, board: BoardConfig, out: Path, *, invert: boo
                         "printed white-on-black")
     chosen = choose_views(views, source.size, max_views)
     cal = calibrate_views(chosen, board, source.size)
-    summary = {"input": str(input_spec), "board": board.to_yaml().splitlines()[2:], "image_size": list(source.size),
+    summary = {"provenance": provenance(), "input": str(input_spec), "board": board.to_yaml().splitlines()[2:], "image_size": list(source.size),
                "rms_px": cal.rms_px, "camera_matrix": cal.camera.K.tolist(),
                "distortion_coefficients": cal.camera.dist.tolist(), "std_dev": cal.std_intrinsics,
                "views_found": len(views), "views_used": cal.views, "views_dropped": cal.views_dropped,

@@ -35,14 +35,21 @@ class LazyRays:
     """
 
     def __init__(self, camera: Camera):
+        import threading
+
         self.camera = camera
         H, W = camera.height, camera.width
         self.x = np.full((H, W), np.nan)
         self.y = np.full((H, W), np.nan)
         self._done = np.zeros((-(-H // TILE_PX), -(-W // TILE_PX)), bool)
+        self._lock = threading.Lock()          # detection threads share one ray map
 
     def ensure(self, boxes) -> None:
         """Make the rays valid over every (x0, x1, y0, y1) pixel box (end-exclusive, clipped to the image)."""
+        with self._lock:
+            self._ensure(boxes)
+
+    def _ensure(self, boxes) -> None:
         H, W = self.x.shape
         want = np.zeros_like(self._done)
         for x0, x1, y0, y1 in boxes:
@@ -65,7 +72,7 @@ class LazyRays:
         self._done[todo[:, 0], todo[:, 1]] = True
 
     def __getstate__(self):
-        # worker processes start empty and fill their own tiles: no 15 MB of NaN through a pipe
+        # a copy in another process starts empty and fills its own tiles: no 15 MB of NaN through a pipe
         return {"camera": self.camera}
 
     def __setstate__(self, state):

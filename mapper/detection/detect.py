@@ -1,13 +1,11 @@
-"""Detection over a whole input: OpenCV's ArUco detector, then the edge-fit corner refinement, spread over
-the cores, streaming (frames go to the workers in small batches, so memory does not grow with the video).
+"""Detection over a whole input: OpenCV's ArUco detector, then the edge-fit corner refinement, on all cores
+(threads), streaming: frames are decoded ahead and processed a few at a time, so memory does not grow with
+the video.
 """
 
 from __future__ import annotations
 
-import contextlib
-
 import os
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,9 +35,6 @@ class FrameDetections:
         return self.ids, self.corners_cv
 
 
-_WORKER: dict = {}
-
-
 def make_detector(dictionary: MarkerDictionary):
     """OpenCV's ArUco detector with sub-pixel corners: the first guess every refinement starts from."""
     import cv2
@@ -66,87 +61,102 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
     return FrameDetections(k, ids, refined, c, ok)
 
 
-def _init_worker(dictionary, refiner, valid):
-    import cv2
-
-    cv2.setNumThreads(1)
-    _WORKER.update(det=make_detector(dictionary), refiner=refiner, valid=valid)
-
-
-def _work(batch):
-    det, refiner, valid = _WORKER["det"], _WORKER["refiner"], _WORKER["valid"]
-    return [detect_one(k, g, det, refiner, valid) for k, g in batch]
-
-
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Block SIGINT in this thread for the duration (POSIX); a Ctrl-C meanwhile is delivered on leaving."""
-    import signal
-
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
 def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,
                valid_ids: set[int] | None = None, refine: bool = True, progress: bool = True,
-               refiner: EdgeRefiner | None = None, start_method: str = "forkserver") -> list[FrameDetections]:
-    """Detect and refine markers in every frame of ``source``, in frame order.
+               refiner: EdgeRefiner | None = None) -> list[FrameDetections]:
+    """Detect and refine markers in every frame of ``source``, in frame order, on ``workers`` threads
+    (default: every core, at most 8).
 
-    start_method: how worker processes start. "forkserver" is safe anywhere; "fork" saves about two
-    seconds but only where this process has not yet run OpenCV's parallel code (a forked child inherits
-    its thread pool half-alive and can hang in it), as in a fresh ``ram map``.
+    Threads, not processes: OpenCV's detector and the compiled refinement kernels release the GIL, so the
+    threads run in parallel, while frames stay in this process's memory (no pipes to fill, no copies) and
+    a Ctrl-C or an error stops everything at once, with no child process to reap or to hang on. Frames are
+    decoded ahead by the source's own thread; at most a few frames per worker are in flight.
     """
-    import multiprocessing as mp
-
     import cv2
-    from tqdm import tqdm
 
-    workers = workers or min(os.cpu_count() or 1, 8)
+    from ramdesign.progress import bar as progress_bar
+
+    workers = max(1, workers or min(os.cpu_count() or 1, 8))
     if refine and refiner is None:
         refiner = EdgeRefiner.for_camera(camera, dictionary)
     refiner = refiner if refine else None
-    out: list[FrameDetections] = []
-    bar = tqdm(total=source.count, desc="detecting", unit="frame", disable=not progress, file=sys.stderr)
-    batch_size = 8
+    cv2.setNumThreads(1)       # parallel over frames, not inside OpenCV: its pool would fight the workers
+    bar = progress_bar(total=source.count, desc="detecting", enabled=progress)
     try:
-        if workers <= 1:
-            cv2.setNumThreads(1)
+        if workers == 1:
             det = make_detector(dictionary)
+            out = []
             for k, g in source:
                 out.append(detect_one(k, g, det, refiner, valid_ids))
                 bar.update(1)
-        else:
-            ctx = mp.get_context(start_method)
-            if start_method == "forkserver":
-                ctx.set_forkserver_preload(["mapper.detection.detect"])
-            with _sigint_deferred():
-                # a Ctrl-C during the fork would be swallowed by the fork hooks (logging's, say): hold it until
-                # the workers exist, then it interrupts as usual
-                pool = ctx.Pool(workers, initializer=_init_worker, initargs=(dictionary, refiner, valid_ids))
-            with pool:
-                pending = []
-                batch = []
-                for item in source:
-                    batch.append(item)
-                    if len(batch) == batch_size:
-                        pending.append(pool.apply_async(_work, (batch,)))
-                        batch = []
-                    while len(pending) > 2 * workers:        # bounded: memory does not grow with the video
-                        res = pending.pop(0).get()
-                        out.extend(res)
-                        bar.update(len(res))
-                if batch:
-                    pending.append(pool.apply_async(_work, (batch,)))
-                for p in pending:
-                    res = p.get()
-                    out.extend(res)
-                    bar.update(len(res))
+            return out
+        return _detect_threaded(source, dictionary, refiner, valid_ids, workers, bar)
     finally:
         bar.close()
-    return out
+
+
+def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar) -> list[FrameDetections]:
+    """``detect_all`` on worker threads fed from a bounded queue; results put back in frame order."""
+    import queue
+    import threading
+
+    todo: queue.Queue = queue.Queue(maxsize=2 * workers)      # bounded: memory does not grow with the video
+    done: queue.Queue = queue.Queue()
+    stop = threading.Event()
+
+    def work():
+        det = make_detector(dictionary)
+        while not stop.is_set():
+            try:
+                item = todo.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if item is None:
+                return
+            try:
+                done.put(detect_one(*item, det, refiner, valid_ids))
+            except BaseException as e:           # handed to the main thread, raised there
+                done.put(e)
+                stop.set()
+                return
+
+    threads = [threading.Thread(target=work, name=f"detect-{i}", daemon=True) for i in range(workers)]
+    for th in threads:
+        th.start()
+    results: dict[int, FrameDetections] = {}
+
+    def collect(timeout: float | None):
+        """Move finished frames into ``results``; wait up to ``timeout`` s for the first (None: do not wait)."""
+        while True:
+            try:
+                r = done.get(timeout=timeout) if timeout else done.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(r, BaseException):
+                raise r
+            results[r.frame] = r
+            bar.update(1)
+            timeout = None
+
+    def put(item) -> None:
+        while not stop.is_set():
+            try:
+                todo.put(item, timeout=0.05)
+                return
+            except queue.Full:
+                collect(None)
+
+    try:
+        for item in source:
+            put(item)
+            collect(None)
+        for _ in threads:
+            put(None)
+        while any(th.is_alive() for th in threads):
+            collect(0.05)
+        collect(None)
+    finally:
+        stop.set()                   # on an error or Ctrl-C the workers finish their frame and leave
+        for th in threads:
+            th.join(timeout=5.0)
+    return [results[k] for k in sorted(results)]

@@ -1,12 +1,33 @@
-"""Scoring a measured map against the truth (the simulator's as-built corners): the figures the benchmarks,
-the demo and the tests report."""
+"""The simulator's truth (``truth.json``: as-built marker corners and per-frame poses) read back, and a
+measured map scored against it: the figures the benchmarks, the demo, ``ram check --truth`` and the tests
+report."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import rigid_fit
+from ramdesign.userfiles import read_json
+
+
+def load_truth(path) -> dict:
+    """A ``truth.json`` of ``ram simulate``, checked: "markers" (id -> (4,3) corners, m) and "frames" (each
+    with a frame number and a (4,4) T_cam_ram); UserError naming the file otherwise."""
+    hint = "give the truth.json that ram simulate wrote"
+    tj = read_json(path, "simulation truth file", hint)
+    try:
+        truth_markers(tj)
+        for f in tj["frames"]:
+            int(f["frame"])
+            if np.asarray(f["T_cam_ram"], float).shape != (4, 4):
+                raise ValueError
+    except (KeyError, TypeError, ValueError):
+        raise UserError(f"{path}: not a simulation truth file (markers and frames with T_cam_ram): {hint}") from None
+    if not tj["frames"]:
+        raise UserError(f"{path}: the truth has no frames: {hint}")
+    return tj
 
 
 def map_errors(mm: MarkerMap, truth: dict[int, np.ndarray]) -> dict:
@@ -26,5 +47,8 @@ def map_errors(mm: MarkerMap, truth: dict[int, np.ndarray]) -> dict:
 
 
 def truth_markers(truth_json: dict) -> dict[int, np.ndarray]:
-    """id -> (4,3) from a ``truth.json`` dictionary."""
-    return {int(k): np.asarray(v, float) for k, v in truth_json["markers"].items()}
+    """id -> (4,3) corners (m) from a ``truth.json`` dictionary."""
+    out = {int(k): np.asarray(v, float) for k, v in truth_json["markers"].items()}
+    if any(c.shape != (4, 3) for c in out.values()):
+        raise ValueError("marker corners must be 4 x 3")
+    return out

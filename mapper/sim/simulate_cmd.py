@@ -10,6 +10,7 @@ import numpy as np
 
 from ramdesign.atomic import check_output_dir, staged_dir
 from ramdesign.errors import UserError
+from ramdesign.provenance import provenance
 
 from mapper.camera import Camera, thesis_webcam
 from mapper.sim.simulate import SimConfig, Simulator
@@ -19,7 +20,7 @@ from mapper.sim.target import TargetModel
 def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict]:
     """Render every frame into an MJPG AVI at ``path``; return the per-frame truth."""
     import cv2
-    from tqdm import tqdm
+    from ramdesign.progress import bar
 
     cam = sim.camera
     writer = cv2.VideoWriter(str(path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"), sim.cfg.fps,
@@ -28,12 +29,15 @@ def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict
         raise UserError(f"cannot open a video writer for {path}")
     writer.set(cv2.VIDEOWRITER_PROP_QUALITY, float(sim.cfg.jpeg_quality))
     frames = []
+    progress = bar(total=len(sim), desc="rendering", enabled=not quiet)
     try:
-        for k in tqdm(range(len(sim)), desc="rendering", unit="frame", disable=quiet, file=sys.stderr):
+        for k in range(len(sim)):
             img, truth = sim.frame(k)
             writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))   # the MJPEG encoder wants 3 channels
             frames.append(truth)
+            progress.update(1)
     finally:
+        progress.close()
         writer.release()
     return frames
 
@@ -71,13 +75,13 @@ def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Pa
     check_output_dir(Path(out), force=force)
     target_seed = cfg.seed if cfg.target_seed is None else cfg.target_seed
     rng = np.random.default_rng(np.random.SeedSequence(target_seed).spawn(4)[3])
-    built = model.as_built(rng, sticker_mm=cfg.as_built_mm, sticker_deg=cfg.as_built_deg, scale=cfg.print_scale)
+    built = model.as_built(rng, offset_rms_mm=cfg.as_built_mm, turn_rms_deg=cfg.as_built_deg, scale=cfg.print_scale)
     sim = Simulator(built, camera, cfg)       # raises UserError for a camera inside the body
     with staged_dir(Path(out)) as tmp:
         frames = write_video(tmp / "video.avi", sim, quiet=quiet)
         camera.save(tmp / "camera.yml")
         built.true_map().save(tmp / "truth_map.yml")
-        truth = {"units": "m",
+        truth = {"provenance": provenance(), "units": "m",
                  "markers": {str(s.marker_id): s.corners_m().tolist() for s in built.stickers},
                  "simulation": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
                  "frames": frames}

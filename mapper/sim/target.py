@@ -111,16 +111,16 @@ class TargetModel:
     def true_map(self) -> MarkerMap:
         return MarkerMap(self.config.dict_info.file_name, {s.marker_id: s.corners_m() for s in self.stickers})
 
-    def as_built(self, rng: np.random.Generator, *, sticker_mm: float, sticker_deg: float,
-                 tilt_deg: float | None = None, scale: float = 1.0) -> "TargetModel":
-        """A fabricated copy: per sticker an in-plane offset (RMS ``sticker_mm``), a turn about its normal
-        (RMS ``sticker_deg``), a tilt about a random in-plane axis (RMS ``tilt_deg``, default half of
-        ``sticker_deg``), and the whole body scaled by ``scale``."""
-        tilt = 0.5 * sticker_deg if tilt_deg is None else tilt_deg
+    def as_built(self, rng: np.random.Generator, *, offset_rms_mm: float, turn_rms_deg: float,
+                 tilt_rms_deg: float | None = None, scale: float = 1.0) -> "TargetModel":
+        """A fabricated copy: per sticker an in-plane offset (RMS ``offset_rms_mm``), a turn about its normal
+        (RMS ``turn_rms_deg``), a tilt about a random in-plane axis (RMS ``tilt_rms_deg``, default half of
+        ``turn_rms_deg``), and the whole body scaled by ``scale``."""
+        tilt = 0.5 * turn_rms_deg if tilt_rms_deg is None else tilt_rms_deg
         out = []
         for s in self.stickers:
-            off = rng.normal(0.0, sticker_mm / math.sqrt(2.0), 2) / 1000.0
-            turn = math.radians(rng.normal(0.0, sticker_deg))
+            off = rng.normal(0.0, offset_rms_mm / math.sqrt(2.0), 2) / 1000.0
+            turn = math.radians(rng.normal(0.0, turn_rms_deg))
             axis_angle = rng.uniform(0, 2 * math.pi)
             tilt_rad = math.radians(rng.normal(0.0, tilt))
             r_local = np.array([math.cos(axis_angle) * tilt_rad, math.sin(axis_angle) * tilt_rad, turn])

@@ -13,6 +13,7 @@ from ramdesign.atomic import check_output_dir, check_output_file, staged_dir, st
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
+from ramdesign.provenance import provenance
 from ramdesign.transforms import invert_T, r_from_R, rigid_fit
 
 from mapper.camera import Camera
@@ -37,9 +38,8 @@ def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
 
 def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, dictionary: str, *, out: Path,
             design: Path | None = None, refine_intrinsics: bool = False, report: Path | None = None,
-            force: bool = False, quiet: bool = False, workers: int | None = None,
-            start_method: str = "forkserver") -> dict:
-    """See ``ram map --help``. start_method: "fork" only from a fresh process (see ``detect_all``)."""
+            force: bool = False, quiet: bool = False, verbose: bool = False, workers: int | None = None) -> dict:
+    """See ``ram map --help``."""
     # --- everything that can be wrong with the input is found before any work ---------------------------
     d = resolve_dictionary(dictionary)
     camera = Camera.load(camera_path)
@@ -65,15 +65,15 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         check_output_dir(Path(report), force=force, flag="--report ")
     valid = set(design_map.ids) if design_map is not None else None
 
-    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet,
-                      start_method=start_method)
+    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet)
     if len(dets) == 0:
         raise UserError(f"{input_spec}: no frame could be read")
-    if not quiet:
-        print("bundle adjustment ...", file=sys.stderr, flush=True)
+    if verbose:
+        print(f"bundle adjustment of {sum(len(x.ids) for x in dets)} marker detections ...", file=sys.stderr,
+              flush=True)
 
     def step(it, cost):
-        if not quiet:
+        if verbose:
             print(f"  iteration {it + 1}: cost {cost:.6g}", file=sys.stderr, flush=True)
 
     res = build_map(dets, camera, MapperConfig(marker_m=marker_mm / 1000.0, refine_intrinsics=refine_intrinsics),
@@ -127,7 +127,7 @@ def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, d
         if devs is not None and m in devs:
             markers[str(m)]["as_built_deviation"] = devs[m]
     return {
-        "input": str(input_spec), "frame": frame_name, "marker_mm": marker_mm, "units": "m",
+        "provenance": provenance(), "input": str(input_spec), "frame": frame_name, "marker_mm": marker_mm, "units": "m",
         "frames_read": res.frames_read, "frames_used": len(res.frames_used), "observations": res.n_observations,
         "residual_sigma_px": res.sigma_px, "iterations": res.iterations,
         "rejected_observations": [{"frame": f, "marker": m, "rms_px": r} for f, m, r in res.rejected],

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -19,6 +20,9 @@ from mapper.detection.detect import FrameDetections
 from mapper.solve.pose_graph import build_initial_map, frame_pose, ippe_views
 
 
+Covariance = Literal["views", "cluster", "model"]
+
+
 @dataclass(frozen=True)
 class MapperConfig:
     marker_m: float
@@ -27,9 +31,15 @@ class MapperConfig:
     dedupe_px: float = 1.0               # skip a frame whose markers moved less than this since the last kept
     outlier_sigmas: float = 6.0
     min_outlier_px: float = 0.25
-    covariance: str = "views"            # "views", "cluster" (sandwich) or "model" (inverse Hessian)
+    covariance: Covariance = "views"     # "views", "cluster" (sandwich) or "model" (inverse Hessian)
     clusters: int = 20
     view_bin_deg: float = 20.0
+
+    def __post_init__(self):
+        if self.covariance not in get_args(Covariance):
+            raise ValueError(f"covariance must be one of {', '.join(get_args(Covariance))}, got {self.covariance!r}")
+        if not (self.marker_m > 0):
+            raise ValueError(f"marker_m must be a positive size in meters, got {self.marker_m!r}")
 
 
 @dataclass
