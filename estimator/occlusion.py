@@ -25,7 +25,7 @@ def station_detections(source, tracker: Tracker, frames: set[int]) -> dict[int, 
             continue
         ids, corners = tracker.detect(gray)
         if len(ids) and tracker.refiner is not None:
-            refined, ok = tracker.refine(gray, ids, corners)
+            refined, ok, _ = tracker.refine(gray, ids, corners)
             ids, corners = ids[ok], refined[ok]
         out[k] = (ids, corners)
     return out

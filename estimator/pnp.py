@@ -37,20 +37,37 @@ class PoseEstimate:
         return float(np.degrees(np.sqrt(np.trace(self.cov[:3, :3]) / 3.0)))
 
 
-def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, *, delta_px: float = 1.0,
-                iterations: int = 20, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Huber-weighted LM from T0, compiled (``pose_kernel``). obj (n,3) map points (m), img (n,2) px.
-    Returns (T_cam_map, JtJ (6,6) unweighted at the solution, residuals (n,2) px). Steps under ``tol``
-    (0.1 um, 1e-7 rad: far below any noise) stop it."""
+def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, *,
+                weights: np.ndarray | None = None, delta_px: float = 1.0, iterations: int = 20,
+                tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Huber-weighted LM from T0, compiled (``pose_kernel``). obj (n,3) map points (m), img (n,2) px;
+    weights (n,) relative (about 1 for a typical point: the Huber threshold ``delta_px`` applies to the
+    residual scaled by the weight's square root). Returns (T_cam_map, J^T W J (6,6) at the solution,
+    residuals (n,2) px). Steps under ``tol`` (0.1 um, 1e-7 rad: far below any noise) stop it."""
     from estimator.pose_kernel import pose_kernel
 
     T = T0.copy()
     T[:3, :3] = nearest_rotation(T[:3, :3])     # updates multiply R by rotations: start it on SO(3)
-    R, t, A, r = pose_kernel(np.ascontiguousarray(obj, float), np.ascontiguousarray(img, float), camera.K,
+    w = np.ones(len(obj)) if weights is None else np.ascontiguousarray(weights, float)
+    R, t, A, r = pose_kernel(np.ascontiguousarray(obj, float), np.ascontiguousarray(img, float), w, camera.K,
                              camera.dist14, T[:3, :3].copy(), T[:3, 3].copy(), float(delta_px), int(iterations),
                              float(tol))
     T[:3, :3], T[:3, 3] = R, t
     return T, A, r
+
+UNREFINED_SIGMA_PX = 0.3      # a detector's corners beside refined ones (OpenCV's are 0.2-0.6 px off)
+
+
+def marker_weights(sigma_px: np.ndarray | None, n: int) -> np.ndarray:
+    """(n,) relative weights 1/sigma^2 of n markers, 1 at the median sigma (all 1 without sigmas); an
+    unknown sigma (NaN) counts as UNREFINED_SIGMA_PX."""
+    if sigma_px is None or not np.isfinite(sigma_px).any():
+        return np.ones(n)
+    s = np.where(np.isfinite(sigma_px) & (sigma_px > 0), sigma_px, UNREFINED_SIGMA_PX)
+    s = np.maximum(s, 0.005)
+    ref = float(np.median(s))
+    return (ref / s) ** 2
+
 
 def _per_marker_rms(r: np.ndarray, mids: list[int]) -> dict[int, float]:
     """Each marker's RMS reprojection residual, px; r holds four rows per marker in ``mids`` order."""
@@ -62,11 +79,15 @@ def _reproject(T: np.ndarray, obj: np.ndarray, camera: Camera) -> np.ndarray:
 
 
 def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, np.ndarray], camera: Camera,
-                  T_prev: np.ndarray | None = None, *, reject_px: float = 0.15,
+                  T_prev: np.ndarray | None = None, *, sigma_px: np.ndarray | None = None, reject_px: float = 0.15,
                   sigma_floor_px: float = 0.02) -> PoseEstimate | None:
     """Pose from every mapped marker in view; markers whose own RMS stands out are dropped and the pose
     solved again (a "blinking" marker, a misdetection, a marker half hidden), one at a time while more than
-    two remain. None when no marker of the map is seen."""
+    two remain. None when no marker of the map is seen.
+
+    sigma_px (n,): each marker's corner standard deviation (the refiner's; NaN: a detector's corners among
+    refined ones, UNREFINED_SIGMA_PX). Markers weigh
+    by 1/sigma^2, so a small or oblique marker, which comes and goes between frames, moves the pose little."""
     import cv2
 
     use = [i for i, m in enumerate(ids) if int(m) in map_corners]
@@ -75,6 +96,7 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
     mids = [int(ids[i]) for i in use]
     obj = np.vstack([map_corners[m] for m in mids])
     img = np.vstack([corners[i] for i in use]).astype(float)
+    wts = np.repeat(marker_weights(None if sigma_px is None else np.asarray(sigma_px, float)[use], len(use)), 4)
     if T_prev is None:
         ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist,
                                       flags=cv2.SOLVEPNP_SQPNP if len(obj) > 4 else cv2.SOLVEPNP_IPPE)
@@ -86,7 +108,7 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
     else:
         T0 = T_prev
     rejected = []
-    T, A, r = refine_pose(obj, img, camera, T0)
+    T, A, r = refine_pose(obj, img, camera, T0, weights=wts)
     while True:
         per = _per_marker_rms(r, mids)
         worst = max(per, key=per.get)
@@ -103,7 +125,7 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
                 k = mids.index(m)
                 keep = np.ones(len(mids) * 4, bool)
                 keep[4 * k:4 * k + 4] = False
-                fit = refine_pose(obj[keep], img[keep], camera, T)
+                fit = refine_pose(obj[keep], img[keep], camera, T, weights=wts[keep])
                 rest = _per_marker_rms(fit[2], [x for x in mids if x != m])
                 own = float(np.sqrt(np.mean(np.sum((_reproject(fit[0], obj[~keep], camera) - img[~keep]) ** 2,
                                                    axis=1))))
@@ -117,9 +139,10 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
         mids.pop(k)
         obj = np.delete(obj, slice(4 * k, 4 * k + 4), axis=0)
         img = np.delete(img, slice(4 * k, 4 * k + 4), axis=0)
-        T, A, r = refit if refit is not None else refine_pose(obj, img, camera, T)
+        wts = np.delete(wts, slice(4 * k, 4 * k + 4))
+        T, A, r = refit if refit is not None else refine_pose(obj, img, camera, T, weights=wts)
     n_res = r.size
-    s2 = max(float(np.sum(r * r)) / max(n_res - 6, 1), sigma_floor_px ** 2)
+    s2 = max(float(np.sum(wts[:, None] * r * r)) / max(n_res - 6, 1), sigma_floor_px ** 2)
     cov = np.linalg.pinv(A) * s2
     rms = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
     return PoseEstimate(T, cov, rms, per, tuple(mids), tuple(rejected))

@@ -72,8 +72,9 @@ def _rodrigues(w):
     return np.eye(3) + math.sin(th) * Kx + (1.0 - math.cos(th)) * (Kx @ Kx)
 
 
-def _pose_lm(obj, img, K, d, R0, t0, delta_px, iterations, tol):
-    """Returns (R, t, JtJ (6,6) unweighted at the solution, residuals (n,2)); see pnp.refine_pose."""
+def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
+    """Returns (R, t, J^T W J (6,6) at the solution with the points' weights ``wts`` (n,), residuals (n,2));
+    see pnp.refine_pose. The Huber weight acts on each residual scaled by the square root of its weight."""
     n = obj.shape[0]
     R, t = R0.copy(), t0.copy()
     r, J = np.empty((n, 2)), np.empty((n, 2, 6))
@@ -86,8 +87,8 @@ def _pose_lm(obj, img, K, d, R0, t0, delta_px, iterations, tol):
         g = np.zeros(6)
         cost = 0.0
         for i in range(n):
-            nr = math.sqrt(r[i, 0] * r[i, 0] + r[i, 1] * r[i, 1])
-            w[i] = huber_weight(nr, delta_px)
+            nr = math.sqrt(wts[i] * (r[i, 0] * r[i, 0] + r[i, 1] * r[i, 1]))
+            w[i] = wts[i] * huber_weight(nr, delta_px)
             cost += w[i] * (r[i, 0] * r[i, 0] + r[i, 1] * r[i, 1])
             for row in range(2):
                 for a in range(6):
@@ -121,7 +122,7 @@ def _pose_lm(obj, img, K, d, R0, t0, delta_px, iterations, tol):
         for row in range(2):
             for a in range(6):
                 for b in range(6):
-                    A[a, b] += J[i, row, a] * J[i, row, b]
+                    A[a, b] += wts[i] * J[i, row, a] * J[i, row, b]
     return R, t, A, r
 
 

@@ -18,7 +18,6 @@ from ramdesign.transforms import transform_points
 from estimator.pnp import PoseEstimate, estimate_pose
 from estimator.prediction import MAX_VIEW_ANGLE_DEG, MarkerGrid, codes_match, predicted_poses, view_angles_deg, visible
 
-REPASS_MODULES = 0.1     # a refined corner this far (in modules) from its start: place the edge windows again
 RETRY_EVERY = 8          # after three predictions in a row failed (hand-held jerks), try one frame in this many
 
 
@@ -106,17 +105,12 @@ class Tracker:
             return None
         return self.grid.ids[idx[good]], uv[good]
 
-    def refine(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray):
-        """Edge-refined corners and which markers refined; markers whose corners moved a sizeable part of the
-        band's half-width are refined once more from where they landed, so the band sits centred."""
-        refined, ok = self.refiner.refine(gray, ids, corners)
-        module = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).mean(axis=1) / self.dict.modules
-        moved = np.linalg.norm(refined - corners, axis=2).max(axis=1)
-        again = np.flatnonzero(ok & (moved > REPASS_MODULES * module))
-        if len(again):
-            r2, ok2 = self.refiner.refine(gray, ids[again], refined[again])
-            refined[again], ok[again] = r2, ok2
-        return refined, ok
+    def refine(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, *, predicted: bool = False):
+        """(edge-refined corners, which markers refined, each marker's corner sigma px (NaN if not refined));
+        the refiner repeats its passes until the corners settle, and ``predicted`` corners are close enough to
+        skip its coarse first pass."""
+        r = self.refiner.measure(gray, ids, corners, predicted=predicted)
+        return r.corners, r.ok, r.sigma_px
 
     def track(self, k: int, gray: np.ndarray) -> FrameResult:
         res = None
@@ -145,16 +139,19 @@ class Tracker:
 
     def _solve(self, k, gray, ids, corners, T_start, *, predicted: bool) -> FrameResult:
         if len(ids) and self.refiner is not None:
-            refined, ok = self.refine(gray, ids, corners)
+            refined, ok, sigma = self.refine(gray, ids, corners, predicted=predicted)
             if predicted or ok.sum() >= 3:
                 # OpenCV's own corners are off by tenths of a pixel: they would only pull the pose away
-                ids, corners = ids[ok], refined[ok]
+                ids, corners, sigma = ids[ok], refined[ok], sigma[ok]
             else:
                 corners = np.where(ok[:, None, None], refined, corners)
-        pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, T_start) if len(ids) else None
+        else:
+            sigma = np.full(len(ids), np.nan)
+        pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, T_start, sigma_px=sigma) \
+            if len(ids) else None
         if pose is not None and pose.rms_px > 1.0 and T_start is not None:
             # the target moved away from the last pose: start afresh and keep the better solution
-            fresh = estimate_pose(ids, corners, self.map.corners_m, self.camera, None)
+            fresh = estimate_pose(ids, corners, self.map.corners_m, self.camera, None, sigma_px=sigma)
             if fresh is not None and fresh.rms_px < pose.rms_px:
                 pose = fresh
         if pose is not None and self.grid is not None and not predicted:
@@ -164,6 +161,7 @@ class Tracker:
             angles = view_angles_deg(self.grid, np.maximum(rows, 0), pose.T_cam_map)
             steep = (rows >= 0) & (angles > MAX_VIEW_ANGLE_DEG)
             if steep.any() and (~steep).sum() >= 3:
-                ids, corners = ids[~steep], corners[~steep]
-                pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, pose.T_cam_map) or pose
+                ids, corners, sigma = ids[~steep], corners[~steep], sigma[~steep]
+                pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, pose.T_cam_map,
+                                     sigma_px=sigma) or pose
         return FrameResult(k, ids, corners, pose, predicted)

@@ -111,7 +111,12 @@ def register(sub) -> None:
     p.add_argument("--exposure-fraction", type=float, default=0.0,
                    help="motion blur: shutter-open share of the frame interval (default 0; handheld 0.15)")
     p.add_argument("--occluder-prob", type=float, default=0.0, help="probability of an occluder per frame (default 0)")
-    p.add_argument("--jpeg-quality", type=int, default=92, help="MJPEG quality (default 92)")
+    p.add_argument("--camera-profile", default="webcam", choices=["linear", "webcam", "phone", "filmic", "random"],
+                   help="the camera's processing after the sensor: tone curve, Bayer demosaicing, sharpening, "
+                        "compression (default webcam; linear: the bare linear sensor; random: drawn from --seed)")
+    p.add_argument("--jpeg-quality", type=int, help="MJPEG quality (default: the profile's)")
+    p.add_argument("--rolling-shutter-ms", type=float,
+                   help="row readout time top to bottom, ms (default: the profile's, 0: a global shutter)")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--force", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -163,6 +168,7 @@ def run(args) -> int:
                     as_built_mm=args.as_built_mm,
                     as_built_deg=args.as_built_deg, print_scale=args.print_scale, distance_m=args.distance_m,
                     n_stations=args.stations, noise_sigma_dn=args.noise_sigma_dn, blur_px=tuple(args.blur_px),
-                    exposure_fraction=args.exposure_fraction, occluder_prob=args.occluder_prob, jpeg_quality=args.jpeg_quality)
+                    exposure_fraction=args.exposure_fraction, occluder_prob=args.occluder_prob, camera_profile=args.camera_profile,
+                    jpeg_quality=args.jpeg_quality, rolling_shutter_ms=args.rolling_shutter_ms)
     run_simulate(args.design, args.camera, cfg, args.out, force=args.force, quiet=args.quiet)
     return 0

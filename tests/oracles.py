@@ -1,7 +1,8 @@
 """numpy references of the compiled kernels, the oracles ``test_kernels.py`` checks them against.
 
-They are written for clarity, array at a time, and follow the kernels' steps exactly, so a kernel and its
-oracle agree to rounding.
+They are written for clarity, array at a time, and follow the kernels' steps, so a kernel and its oracle
+agree to rounding (the edge fit's oracle uses scipy's exact normal distribution where the kernel uses a
+1.5e-7 approximation).
 """
 
 from __future__ import annotations
@@ -9,145 +10,110 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr
 
-from mapper.camera.projection import project, undistort_normalized, pixels_to_normalized
-from mapper.detection import corners
-from mapper.detection.corners import (END_MODULES, IN_BLACK_MODULES, IN_WHITE_MODULES, MAX_PIXELS_PER_EDGE,
-                                      MIN_MODULE_PX, MIN_PIXELS_PER_EDGE, OUT_MODULES)
-from ramdesign.transforms import R_from_r, skew
+from mapper.camera.projection import pixels_to_normalized, project, undistort_normalized
+from ramdesign.transforms import R_from_r, nearest_rotation, skew
 
 INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
-def band(refiner, gray, ids, corners, corners_u, lines, ok):
-    """``EdgeRefiner._band_compiled``: the pixels near each border edge, edge by edge."""
-    H, W = gray.shape
-    m = refiner.dictionary.modules
-    fx = refiner.camera.K[0, 0]
-    xs, ys, vals, eidx = [], [], [], []
-    for i in range(len(corners)):
-        if not ok[i]:
-            continue
-        c = corners[i]
-        cu = corners_u[i]
-        lengths = np.linalg.norm(np.roll(cu, -1, axis=0) - cu, axis=1)   # edge k: corner k -> k+1
-        inner = refiner.inner_cells(int(ids[i]))
-        rows = []
-        for k in range(4):
-            # the band's width is set by the module size across this edge: the adjacent edges' length
-            mod_across = 0.5 * (lengths[k - 1] + lengths[(k + 1) % 4]) / m
-            mod_along = lengths[k] / m
-            if mod_across < MIN_MODULE_PX or mod_along < MIN_MODULE_PX:
-                break
-            a, b = c[k], c[(k + 1) % 4]
-            reach = 1.5 * mod_across + 2.0
-            x0 = int(np.floor(min(a[0], b[0]) - reach))
-            x1 = int(np.ceil(max(a[0], b[0]) + reach) + 1)
-            y0 = int(np.floor(min(a[1], b[1]) - reach))
-            y1 = int(np.ceil(max(a[1], b[1]) + reach) + 1)
-            if x0 < 0 or y0 < 0 or x1 > W or y1 > H:
-                break                                            # the image border cuts the band
-            nx, ny, rho = lines[i, k]
-            pa, e = cu[k], cu[(k + 1) % 4] - cu[k]
-            end = END_MODULES / m
-            outward = OUT_MODULES * mod_across
-            ux = refiner.rays.x[y0:y1, x0:x1] * fx
-            uy = refiner.rays.y[y0:y1, x0:x1] * fx
-            d = nx * ux + ny * uy - rho                          # undistorted px, + outward
-            t = ((ux - pa[0]) * e[0] + (uy - pa[1]) * e[1]) / (lengths[k] ** 2)
-            cell_idx = np.clip((t * m).astype(int), 0, m - 1)
-            # a symmetric window: half a module each side of the edge
-            inward = np.where(inner[k][cell_idx], IN_BLACK_MODULES, IN_WHITE_MODULES) * mod_across
-            sel = (t > end) & (t < 1 - end) & (d < outward) & (d > -inward)
-            ux_s, uy_s, v_s = ux[sel], uy[sel], gray[y0:y1, x0:x1][sel].astype(float)
-            if len(v_s) < MIN_PIXELS_PER_EDGE:
-                break
-            if len(v_s) > MAX_PIXELS_PER_EDGE:      # big markers: a regular subset is plenty
-                idx = np.linspace(0, len(v_s) - 1, MAX_PIXELS_PER_EDGE).astype(int)
-                ux_s, uy_s, v_s = ux_s[idx], uy_s[idx], v_s[idx]
-            rows.append((ux_s, uy_s, v_s, np.full(len(v_s), 4 * i + k)))
-        if len(rows) < 4:
-            ok[i] = False
-            continue
-        for ux_, uy_, v_, e_ in rows:
-            xs.append(ux_)
-            ys.append(uy_)
-            vals.append(v_)
-            eidx.append(e_)
-    if not xs:
-        return None
-    return {"x": np.concatenate(xs), "y": np.concatenate(ys), "v": np.concatenate(vals),
-            "e": np.concatenate(eidx), "n_edges": 4 * len(corners), "ok_marker": ok}
+def classify(u, v, dep, m, end, half, junction, union=False):
+    """``edge_groups.classify`` over arrays of marker points (modules): the group of each, -1 for none, -1
+    (or -2 with ``union``) for a point in two groups."""
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    found = np.full(u.shape, -1, np.int64)
+    nfound = np.zeros(u.shape, np.int64)
+    for s in range(4):
+        a, b = [(v, u), (m - u, v), (m - v, m - u), (u, m - v)][s]
+        outer = (a > -half) & (a < half)
+        hit = outer & (b > end) & (b < m - end)
+        found = np.where(hit, s * (m - 1), found)
+        nfound += hit
+        jf = b - 1.0
+        inside = ~outer & (jf >= 0) & (jf < m - 2)
+        j = np.clip(np.floor(jf).astype(int), 0, m - 3)
+        k = dep[s][j]
+        fb = jf - j
+        prev_differs = (j == 0) | (dep[s][np.maximum(j - 1, 0)] != k)
+        next_differs = (j == m - 3) | (dep[s][np.minimum(j + 1, m - 3)] != k)
+        hit = (inside & (k < m) & (a > k - half) & (a < k + half) & ~(prev_differs & (fb < junction))
+               & ~(next_differs & (fb > 1.0 - junction)))
+        found = np.where(hit, s * (m - 1) + k, found)
+        nfound += hit
+    return np.where(nfound > 1, -2 if union else -1, found)
 
 
+def select(rx, ry, gray, fx, H, box, dep, m, end, half, junction) -> dict[int, np.ndarray]:
+    """The pixels of a box in each edge group through H (marker modules -> undistorted px), unthinned:
+    group -> (n,3) rows (x, y, grey), in scan order."""
+    x0, x1, y0, y1 = box
+    ux, uy = rx[y0:y1, x0:x1] * fx, ry[y0:y1, x0:x1] * fx
+    Hi = np.linalg.inv(H)
+    w = Hi[2, 0] * ux + Hi[2, 1] * uy + Hi[2, 2]
+    u = (Hi[0, 0] * ux + Hi[0, 1] * uy + Hi[0, 2]) / w
+    v = (Hi[1, 0] * ux + Hi[1, 1] * uy + Hi[1, 2]) / w
+    g = classify(u, v, dep, m, end, half, junction)
+    vals = gray[y0:y1, x0:x1].astype(float)
+    return {int(k): np.stack([ux[g == k], uy[g == k], vals[g == k]], axis=1) for k in np.unique(g[g >= 0])}
 
-def initial_parameters(v, e, starts, counts, lines):
-    """``corners._initial_parameters`` with the levels by sorting."""
-    order = np.lexsort((v, e))
-    vs = v[order]
-    lo = vs[starts + (0.15 * counts).astype(int)]
-    hi = vs[starts + (0.85 * counts).astype(int)]
-    theta = np.arctan2(lines[:, 1], lines[:, 0])
-    return np.stack([theta, lines[:, 2].copy(), lo, hi - lo, np.zeros(len(lines))], axis=1)
 
+def fit_edges(x, y, v, starts, counts, P, iterations):
+    """``edgefit_kernel.fit_edges`` one edge at a time, with scipy's exact normal distribution: the same
+    damping, steps and stopping rule. Returns (P, costs)."""
+    P = np.array(P, float)
+    costs = np.zeros(len(P))
 
-def fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
-    """``corners._fit_edges`` as a batched LM over all edges in numpy.
-
-    Pixels arrive grouped by edge (``band["e"]`` non-decreasing), so per-edge sums are one ``reduceat``.
-    """
-    x, y, v, e_full = band["x"], band["y"], band["v"], band["e"]
-    present_ids, starts = np.unique(e_full, return_index=True)
-    e = np.searchsorted(present_ids, e_full)                 # compact edge index per pixel
-    n = len(present_ids)
-    counts = np.diff(np.r_[starts, len(v)])
-    P = initial_parameters(v, e, starts, counts, lines0[present_ids])
-    lam = np.full(n, 1e-3)
-    pairs = [(i, j) for i in range(5) for j in range(i, 5)]
-    pi = np.array([p[0] for p in pairs])
-    pj = np.array([p[1] for p in pairs])
-
-    def evaluate(P):
-        th, rh, aa, bb, ls = (P[e, j] for j in range(5))
-        c, s_ = np.cos(th), np.sin(th)
-        sig = np.exp(np.clip(ls, -6, 3))
-        z = (c * x + s_ * y - rh) / sig
+    def evaluate(q, xs, ys, vs):
+        c, s = np.cos(q[0]), np.sin(q[0])
+        sig = np.exp(np.clip(q[4], -6, 3))
+        z = (c * xs + s * ys - q[1]) / sig
         Phi = ndtr(z)
-        r = aa + bb * Phi - v
-        return r, (z, Phi, sig, c, s_, bb)
-
-    def cost(r):
-        return np.add.reduceat(r * r, starts)
-
-    r, aux = evaluate(P)
-    C = cost(r)
-    for _ in range(iterations):
-        z, Phi, sig, c, s_, bb = aux
         phi = INV_SQRT_2PI * np.exp(-0.5 * z * z)
-        g = bb * phi / sig
-        J = np.stack([g * (-s_ * x + c * y), -g, np.ones_like(z), Phi, -bb * phi * z], axis=1)
-        sums = np.add.reduceat(np.concatenate([J[:, pi] * J[:, pj], J * r[:, None]], axis=1), starts)
-        JTJ = np.zeros((n, 5, 5))
-        JTJ[:, pi, pj] = sums[:, :15]
-        JTJ[:, pj, pi] = sums[:, :15]
-        JTr = sums[:, 15:]
-        diag = np.einsum("eii->ei", JTJ)
-        A = JTJ + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(5)[None]
-        step = -np.linalg.solve(A, JTr[..., None])[..., 0]
-        Pn = P + step
-        rn, auxn = evaluate(Pn)
-        Cn = cost(rn)
-        better = Cn < C
-        lam = np.where(better, lam * 0.3, lam * 10.0)
-        if not better.any():
-            break
-        P = np.where(better[:, None], Pn, P)
-        bp = better[e]
-        r = np.where(bp, rn, r)
-        aux = tuple(np.where(bp, an, ao) for an, ao in zip(auxn, aux))
-        C = np.where(better, Cn, C)
-        if np.all(np.abs(step[:, 1]) < 1e-5):
-            break
-    return corners._finish(P, C, counts, present_ids, lines0)
+        r = q[2] + q[3] * Phi - vs
+        gg = q[3] * phi / sig
+        J = np.stack([gg * (-s * xs + c * ys), -gg, np.ones_like(z), Phi, -q[3] * phi * z], axis=1)
+        return float(r @ r), J.T @ J, J.T @ r
+
+    for k in range(len(P)):
+        sl = slice(starts[k], starts[k] + counts[k])
+        xs, ys, vs = x[sl], y[sl], v[sl]
+        p = P[k].copy()
+        lam = 1e-3
+        C, A, g = evaluate(p, xs, ys, vs)
+        for _ in range(iterations):
+            D = A + np.diag(lam * (np.diag(A) + 1e-9))
+            step = -np.linalg.solve(D, g)
+            q = p + step
+            Cn, An, gn = evaluate(q, xs, ys, vs)
+            if Cn < C:
+                p, C, A, g = q, Cn, An, gn
+                lam = max(lam * 0.3, 1e-12)
+                if (abs(step[1]) < 1e-3 and abs(step[0]) < 1e-5 and abs(step[4]) < 1e-3 and abs(step[2]) < 0.05
+                        and abs(step[3]) < 0.05):
+                    break
+            else:
+                lam *= 10.0
+        P[k], costs[k] = p, C
+    return P, costs
+
+
+def line_residuals(q, nrm, cen, sd_d, sd_t, gside, gk, m) -> np.ndarray:
+    """``homography_kernel.line_residuals`` for every line, each side with an inner edge having its own bias."""
+    H = np.append(q[:8], 1.0).reshape(3, 3)
+    Hi = np.linalg.inv(H)
+    has_inner = np.zeros(4, bool)
+    has_inner[gside[gk > 0]] = True
+    dmean = q[8:][has_inner].mean() if has_inner.any() else 0.0
+    out = []
+    for g in range(len(nrm)):
+        s, k = gside[g], gk[g]
+        L = np.array([(0.0, 1.0, -k), (-1.0, 0.0, m - k), (0.0, -1.0, m - k), (1.0, 0.0, -k)][s])
+        L = -L if k == 0 else L
+        l = Hi.T @ L
+        nn = np.hypot(l[0], l[1])
+        d = q[8 + s] if has_inner[s] else dmean
+        out.append(((l[0] * cen[g, 0] + l[1] * cen[g, 1] + l[2]) / nn + d) / sd_d[g])
+        out.append((nrm[g, 0] * l[1] - nrm[g, 1] * l[0]) / nn / sd_t[g])
+    return np.array(out)
 
 
 def undistort_pixels(camera, uv: np.ndarray) -> np.ndarray:
@@ -166,17 +132,18 @@ def _pose_residuals(T, obj, img, K, dist):
     return uv - img, J
 
 
-def refine_pose(obj, img, camera, T0, *, delta_px: float = 1.0, iterations: int = 20, tol: float = 1e-7):
-    """``estimator.pnp.refine_pose``: Huber-weighted LM, left rotation increments."""
-    from ramdesign.transforms import nearest_rotation
-
+def refine_pose(obj, img, camera, T0, *, weights=None, delta_px: float = 1.0, iterations: int = 20,
+                tol: float = 1e-7):
+    """``estimator.pnp.refine_pose``: Huber-weighted LM (Huber on residuals scaled by sqrt(weight)), left
+    rotation increments."""
     K, dist = camera.K, camera.dist14
+    wts = np.ones(len(obj)) if weights is None else np.asarray(weights, float)
     T = T0.copy()
     T[:3, :3] = nearest_rotation(T[:3, :3])
     lam = 1e-3
     r, J = _pose_residuals(T, obj, img, K, dist)
     for _ in range(iterations):
-        w = huber_weights(np.linalg.norm(r, axis=1), delta_px)
+        w = wts * huber_weights(np.sqrt(wts) * np.linalg.norm(r, axis=1), delta_px)
         Jw = J * w[:, None, None]
         A = np.einsum("nri,nrj->ij", Jw, J)
         g = np.einsum("nri,nr->i", Jw, r)
@@ -195,5 +162,5 @@ def refine_pose(obj, img, camera, T0, *, delta_px: float = 1.0, iterations: int 
             lam *= 10
             if lam > 1e6:
                 break
-    A = np.einsum("nri,nrj->ij", J, J)
+    A = np.einsum("n,nri,nrj->ij", wts, J, J)
     return T, A, r

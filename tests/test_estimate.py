@@ -78,8 +78,8 @@ def test_check_reports_stations_against_truth(stations, tmp_path):
     for s in out["stations"]:
         assert s["frames"] == 8
         assert s["accuracy"]["AP_mm"] < 0.15
-        # 8 frames of one static pose: RP is a few tenths of a millimetre at these distances
-        assert 0.005 < s["repeatability"]["RP_mm"] < 0.5, s["repeatability"]
+        # 8 frames of one static pose through a webcam's processing: RP is tenths of a millimetre at 1.2-1.9 m
+        assert 0.005 < s["repeatability"]["RP_mm"] < 0.8, s["repeatability"]
     assert (tmp_path / "rep" / "stations.png").stat().st_size > 0
     assert "P1" in res.stderr and "AP_mm" in res.stderr
 

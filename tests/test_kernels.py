@@ -14,40 +14,132 @@ from ramdesign.transforms import R_from_r
 
 
 @pytest.fixture(scope="module")
-def frames():
-    import cv2
-
+def frame():
+    """One rendered webcam frame of the default target, its camera, ray map and true marker corners."""
     cfg = DesignConfig().validate()
     cam = thesis_webcam()
-    sim = Simulator(TargetModel.from_map(cfg, cfg.design_map()), cam, SimConfig(frames=4))
-    det = cv2.aruco.ArucoDetector(cfg.dict_info.cv_dictionary())
-    out = []
-    for k in range(4):
-        img, _ = sim.frame(k)
-        c, ids, _ = det.detectMarkers(img)
-        out.append((img, ids.ravel(), np.array([x.reshape(4, 2) for x in c], float)))
-    return cfg, cam, sim, out
+    sim = Simulator(TargetModel.from_map(cfg, cfg.design_map()), cam, SimConfig(frames=4, seed=3))
+    img, truth = sim.frame(1)
+    return cfg, cam, sim.rays, img, {int(k): np.array(v) for k, v in truth["corners_px"].items()}
 
 
-def test_edge_refinement_agrees_with_the_numpy_oracles(frames, monkeypatch):
-    cfg, cam, sim, data = frames
-    ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info, sim.rays)
+@pytest.mark.parametrize("marker_id", [0, 3, 8, 12])
+@pytest.mark.parametrize("union", [False, True])
+def test_group_tables_match_the_oracle(marker_id, union):
+    from mapper.detection import edge_groups
+    from ramdesign.dictionaries import resolve_dictionary
+    from ramdesign.marker_image import marker_cells
+
+    d = resolve_dictionary("ARUCO_MIP_36h12")
+    dep = edge_groups.depths(marker_cells(d, marker_id))
+    table = edge_groups.group_table(dep, 8, 1.15, 0.5, 0.25, union)
+    c = -1.0 + (np.arange(table.shape[0]) + 0.5) * edge_groups.TABLE_STEP
+    U, V = np.meshgrid(c, c, indexing="ij")
+    np.testing.assert_array_equal(table, oracles.classify(U, V, dep, 8, 1.15, 0.5, 0.25, union))
+    assert len(np.unique(table[table >= 0])) >= 8          # the outer edges and several inner ones
+
+
+def test_pixel_selection_matches_the_oracle(frame):
+    from mapper.detection import edge_groups
+    from mapper.camera.rays import undistort_pixels
+
+    cfg, cam, rays, img, truth = frame
+    fx = cam.K[0, 0]
+    ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info, rays)
     checked = 0
-    for img, ids, c in data:
-        fast, ok_fast = ref.refine(img, ids, c)
-        with monkeypatch.context() as mp:
-            mp.setattr(corners.EdgeRefiner, "_band_compiled",
-                       lambda self, *a: oracles.band(self, *a))
-            mp.setattr(corners, "_fit_edges", oracles.fit_edges)
-            slow, ok_slow = ref.refine(img, ids, c)
-        assert np.array_equal(ok_fast, ok_slow)
-        np.testing.assert_allclose(fast[ok_fast], slow[ok_slow], atol=1e-6)
-        checked += int(ok_fast.sum())
-    assert checked >= 8
+    for mid, T in truth.items():
+        H = corners.homographies(corners._SQUARE * 8, (undistort_pixels(cam, T) * fx)[None])[0]
+        lo, hi = T.min(0) - 20, T.max(0) + 20
+        if lo.min() < 0 or hi[0] >= cam.width or hi[1] >= cam.height:
+            continue
+        box = np.array([lo[0], hi[0], lo[1], hi[1]], np.int64)
+        area = (box[1] - box[0]) * (box[3] - box[2])
+        X, Y, V = np.empty(area), np.empty(area), np.empty(area)
+        wide = ref.group_table(mid, wide=True)
+        n = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, wide, np.ones(28, np.int64), 8, 10.0,
+                                 X, Y, V)
+        Gr, B = np.empty(n, np.int64), np.empty(n)
+        edge_groups.classify_points(X, Y, n, np.linalg.inv(H), ref.group_table(mid), 8, Gr, B)
+        want = oracles.select(rays.x, rays.y, img, fx, H, box, ref.depths(mid), 8, corners.END_MODULES,
+                              corners.HALF_WINDOW_MODULES, corners.JUNCTION_MODULES)
+        assert sorted(want) == sorted(set(Gr[Gr >= 0].tolist()))
+        for g, rows in want.items():
+            got = np.stack([X[:n][Gr == g], Y[:n][Gr == g], V[:n][Gr == g]], axis=1)
+            np.testing.assert_array_equal(got, rows)
+        checked += 1
+    assert checked >= 3
+
+
+def test_edge_fit_matches_the_oracle(frame):
+    from mapper.detection.edgefit_kernel import fit_edges, levels
+    from mapper.camera.rays import undistort_pixels
+
+    cfg, cam, rays, img, truth = frame
+    fx = cam.K[0, 0]
+    ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info, rays)
+    mid, T = max(truth.items(), key=lambda kv: np.ptp(kv[1][:, 0]))
+    H = corners.homographies(corners._SQUARE * 8, (undistort_pixels(cam, T) * fx)[None])[0]
+    box = np.array([T[:, 0].min() - 20, T[:, 0].max() + 20, T[:, 1].min() - 20, T[:, 1].max() + 20], np.int64)
+    groups = oracles.select(rays.x, rays.y, img, fx, H, box, ref.depths(mid), 8, 1.15, 0.5, 0.25)
+    rows = [groups[g] for g in sorted(groups) if len(groups[g]) >= 20]
+    x, y, v = (np.concatenate([r[:, i] for r in rows]) for i in range(3))
+    counts = np.array([len(r) for r in rows])
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    lo, hi = levels(v, starts, counts, 0.15, 0.85)
+    from mapper.detection.edge_groups import marker_line
+
+    P0 = []
+    Hi = np.linalg.inv(H)
+    for g in sorted(g for g in groups if len(groups[g]) >= 20):
+        l = Hi.T @ np.array(marker_line(g // 7, g % 7, 8))
+        nn = np.hypot(l[0], l[1])
+        P0.append([np.arctan2(l[1], l[0]), -l[2] / nn + 0.3, 0.0, 0.0, 0.2])   # a start 0.3 px off
+    P0 = np.array(P0)
+    P0[:, 2], P0[:, 3] = lo, hi - lo
+    P = P0.copy()
+    C = fit_edges(x, y, v, starts, counts, P, 6, np.zeros((len(P), 5, 5)))
+    P_ref, C_ref = oracles.fit_edges(x, y, v, starts, counts, P0, 6)
+    np.testing.assert_allclose(P[:, :2], P_ref[:, :2], atol=1e-5)
+    np.testing.assert_allclose(P[:, 2:], P_ref[:, 2:], rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(C, C_ref, rtol=1e-4)
+    assert len(P) >= 8
+
+
+def test_homography_solve_matches_least_squares(rng):
+    from scipy.optimize import least_squares
+
+    from mapper.detection.edge_groups import marker_line
+    from mapper.detection.homography_kernel import homography_solve
+
+    m = 8
+    H = np.array([[11.0, 0.8, 300.0], [-0.4, 9.5, 200.0], [2e-4, -3e-4, 1.0]])
+    bias = np.array([0.35, 0.4, 0.3, 0.38])
+    gside = np.array([0, 0, 0, 1, 1, 2, 2, 2, 3, 3])
+    gk = np.array([0, 1, 3, 0, 2, 0, 1, 4, 0, 1])
+    Hi = np.linalg.inv(H)
+    nrm, cen = np.zeros((10, 2)), np.zeros((10, 2))
+    for t in range(10):
+        l = Hi.T @ np.array(marker_line(gside[t], gk[t], m))
+        nn = np.hypot(l[0], l[1])
+        nrm[t] = l[:2] / nn
+        # a point on the marker line, moved towards black by its side's bias, plus noise
+        p = -l[2] / nn * nrm[t] + rng.uniform(-30, 30) * np.array([-nrm[t, 1], nrm[t, 0]])
+        cen[t] = p - (bias[gside[t]] + rng.normal(0, 0.02)) * nrm[t]
+    sd_d, sd_t = np.full(10, 0.02), np.full(10, 1e-3)
+    H0 = H.copy()
+    H0[:2, 2] += [0.5, -0.3]
+    Hk, bk, used, chi2, _ = homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H0, 20, 1e9)
+    q0 = np.r_[H0.ravel()[:8], np.zeros(4)]
+    sol = least_squares(oracles.line_residuals, q0, args=(nrm, cen, sd_d, sd_t, gside, gk, m), xtol=1e-14,
+                        ftol=1e-14, gtol=1e-14, x_scale="jac")
+    np.testing.assert_allclose(Hk.ravel()[:8], sol.x[:8], rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(bk, sol.x[8:], atol=1e-6)
+    np.testing.assert_allclose(bk, bias, atol=0.05)      # the bias recovered, to the noise
+    assert used.all()
 
 
 def test_levels_kernel_is_the_sorted_quantile(rng):
-    from mapper.detection.edgefit_kernel import levels_kernel
+    from mapper.detection.edgefit_kernel import levels as levels_kernel
 
     v = np.concatenate([rng.integers(0, 256, 300), rng.integers(0, 256, 41).astype(float) + 0.5])
     starts, counts = np.array([0, 300]), np.array([300, 41])
@@ -78,8 +170,9 @@ def test_compiled_pose_lm_matches_numpy(rng):
     T0 = T.copy()
     T0[:3, 3] += [0.002, -0.001, 0.01]
     T0[:3, :3] = R_from_r([0.01, 0.0, 0.0]) @ T0[:3, :3]
-    fast = refine_pose(obj, img, cam, T0)
-    slow = oracles.refine_pose(obj, img, cam, T0)
+    w = rng.uniform(0.3, 3.0, 40)
+    fast = refine_pose(obj, img, cam, T0, weights=w)
+    slow = oracles.refine_pose(obj, img, cam, T0, weights=w)
     np.testing.assert_allclose(fast[0], slow[0], atol=1e-12)
     np.testing.assert_allclose(fast[1], slow[1], rtol=1e-9)
     np.testing.assert_allclose(fast[2], slow[2], atol=1e-9)

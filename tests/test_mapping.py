@@ -132,7 +132,7 @@ def test_refined_corners_and_their_map_through_the_python_api(simulated):
     e_cv = np.concatenate(errs_cv)
     rms = np.sqrt(np.mean(np.sum(e ** 2, axis=1)))
     assert len(errs) > 200
-    assert rms < 0.05, rms
+    assert rms < 0.06, rms          # through the default webcam processing (0.05 px on 450 frames: the bench)
     assert abs(np.mean(per)) < 100e-6, np.mean(per)            # no scale bias
     ours = build_map(dets, cam, MapperConfig(marker_m=0.088)).marker_map("ARUCO_MIP_36h12", 0.088)
     t = {int(k): np.array(v) for k, v in truth["markers"].items()}

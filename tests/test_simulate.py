@@ -86,13 +86,14 @@ def test_truth_corners_are_the_projection_of_the_truth_markers(design, small_cam
 
 
 def test_detected_corners_land_on_the_truth(design):
-    """A clean frame, detected with OpenCV: no offset between picture and truth (mean error ~ 0)."""
+    """A clean frame of the linear sensor, detected with OpenCV: no offset between picture and truth (mean
+    error ~ 0). (Through a camera's tone curve OpenCV's corners shrink: that is the corner refiner's test.)"""
     import cv2
 
     cam = thesis_webcam()
     model = _model(design)
     cfg = SimConfig(trajectory="orbit", frames=8, noise_sigma_dn=0.0, shot_noise_dn=0.0, blur_px=(0.5, 0.5),
-                    vignetting=0.0, exposure_jitter=0.0)
+                    vignetting=0.0, exposure_jitter=0.0, camera_profile="linear")
     sim = Simulator(model, cam, cfg)
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX

@@ -18,7 +18,10 @@ def scene():
     cfg = DesignConfig().validate()
     model = TargetModel.from_map(cfg, cfg.design_map())
     cam = thesis_webcam()
-    sim = Simulator(model, cam, SimConfig(trajectory="stations", n_stations=2, frames=24, seed=5), )
+    # the linear sensor: these tests check the prediction's mechanics (camera processing: test_corners.py and
+    # test_estimate.py, through a webcam's)
+    sim = Simulator(model, cam, SimConfig(trajectory="stations", n_stations=2, frames=24, seed=5,
+                                          camera_profile="linear"))
     frames = [sim.frame(k) for k in range(len(sim))]
     return model.true_map(), cam, frames
 

@@ -45,18 +45,28 @@ class LazyRays:
         self._lock = threading.Lock()          # detection threads share one ray map
 
     def ensure(self, boxes) -> None:
-        """Make the rays valid over every (x0, x1, y0, y1) pixel box (end-exclusive, clipped to the image)."""
+        """Make the rays valid over every (x0, x1, y0, y1) pixel box (end-exclusive, clipped to the image):
+        a sequence of 4-tuples or an (n,4) array."""
+        H, W = self.x.shape
+        b = np.asarray(boxes, np.int64).reshape(-1, 4)
+        if len(b) == 0:
+            return
+        tx0 = np.clip(b[:, 0], 0, W) // TILE_PX
+        tx1 = (np.clip(b[:, 1], 0, W) - 1) // TILE_PX + 1
+        ty0 = np.clip(b[:, 2], 0, H) // TILE_PX
+        ty1 = (np.clip(b[:, 3], 0, H) - 1) // TILE_PX + 1
+        tiles = [(y0, y1, x0, x1) for y0, y1, x0, x1 in zip(ty0.tolist(), ty1.tolist(), tx0.tolist(), tx1.tolist())
+                 if y1 > y0 and x1 > x0]
+        if all(self._done[y0:y1, x0:x1].all() for y0, y1, x0, x1 in tiles):
+            return                        # the usual case once a target has been in view: nothing to compute
         with self._lock:
-            self._ensure(boxes)
+            self._fill(tiles)
 
-    def _ensure(self, boxes) -> None:
+    def _fill(self, tiles) -> None:
         H, W = self.x.shape
         want = np.zeros_like(self._done)
-        for x0, x1, y0, y1 in boxes:
-            x0, y0 = max(int(x0), 0), max(int(y0), 0)
-            x1, y1 = min(int(x1), W), min(int(y1), H)
-            if x1 > x0 and y1 > y0:
-                want[y0 // TILE_PX:(y1 - 1) // TILE_PX + 1, x0 // TILE_PX:(x1 - 1) // TILE_PX + 1] = True
+        for y0, y1, x0, x1 in tiles:
+            want[y0:y1, x0:x1] = True
         todo = np.argwhere(want & ~self._done)
         if len(todo) == 0:
             return

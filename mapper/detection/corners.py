@@ -1,19 +1,32 @@
-"""Marker corners to a few hundredths of a pixel: each outer border edge fitted as a blurred step, in
-undistorted coordinates, then the corners as intersections of the four lines.
+"""Marker corners to a few hundredths of a pixel through a camera's tone curve: the edges of each marker's
+black border stripe fitted as blurred steps, and the marker's homography solved from them with a tone bias
+per side, in undistorted coordinates.
 
-Why not OpenCV's sub-pixel refinement: ``cornerSubPix`` looks at a small window round each corner, where
-the two edges meet the code cells, and on oblique markers lands 0.2-0.6 px off, biased inwards, which
-shrinks every marker's perimeter by about 0.3 % and so scales the whole map. Fitting the whole length of
-each border edge uses hundreds of pixels per edge and no corner neighbourhood.
+Why not fit only the outer border edges (the first method here, kept as ``tone_invariant=False``): a blurred
+step a + b Phi((n.x - rho)/sigma) is exactly the linear sensor's edge, but a camera's tone curve makes the
+profile asymmetric and the fitted edge moves towards the dark side by a few tenths of a pixel (about 0.4 px
+through a webcam's gamma 2.2): every border shrinks, and on a simulated webcam the corners were 0.63 px off
+with -7000 ppm of perimeter, which scales the whole map. Why not OpenCV's ``cornerSubPix``: it looks at a
+small window round each corner, lands 0.2-0.6 px off on oblique markers and is biased the same way.
 
-Model, per edge: a pixel at undistorted position x (in "undistorted pixels", the normalized coordinates
-times fx) has intensity ``a + b * Phi((n . x - rho) / sigma)``, n = (cos theta, sin theta) pointing out of
-the marker, so a is the black border's level and a + b the quiet zone's. Only pixels within half a module
-(measured across this edge) of the border take part, on both sides: the window must be symmetric, because
-the blurred-step model is not the exact pixel-integrated profile and an asymmetric window turns that
-mismatch into a bias (measured: +-300 ppm of perimeter with a 0.5/1.5-module window). Half a module keeps
-the fit off the code cells (they start one module inside) and inside the quiet zone (at least 3/4 module).
-All edges of a frame are fitted together; the loops run compiled (``edgefit_kernel.py``).
+The invariance: an edge with black on one side moves by the same amount towards black whatever its
+orientation, for any monotone tone curve, symmetric blur or ink spread (they act across the edge, not along
+the marker). The border stripe has edges facing both ways: the outer edge (black inside) and its inner
+edges, where a white data cell meets the border or a deeper run of black cells ends (black outside). Each
+fitted edge is modelled as the image, under the marker's homography H, of its known line in the marker,
+moved towards black by a bias d_s per side. Edges facing both ways separate H from d_s, so H, and the
+corners H (0,0), H (m,0), H (m,m), H (0,m), come out unbiased, with perspective exact (the image of a
+stripe's midline is not the midpoint of its edges' images: 0.07 px at 45 degrees and 0.5 m). Measured on
+simulated webcam, phone, filmic and random camera profiles: corners 0.03-0.05 px RMS, perimeter within
+30 ppm, where the outer-edge fit is 0.3-0.7 px and -3000 to -7800 ppm (``bench/bench_corners.py``).
+
+Pixel selection is done in marker coordinates through the current H (``edge_groups``): half a module
+each side of every edge (a symmetric window: the blurred step is not the exact pixel-integrated profile, and
+an asymmetric window turns that mismatch into a bias), outer edges away from the marker's corners, inner
+edges away from where the black run's depth changes (2D corners). Each marker is refined in passes until its
+corners move less than 0.01 px: a detector's corners are often a pixel off, a prediction's are not.
+A marker is left unrefined when its modules are under 4 px, its box leaves the image, an outer edge will not
+fit, or its edges disagree (chi2); it is then used with the detector's corners and a larger noise.
 """
 
 from __future__ import annotations
@@ -26,32 +39,69 @@ from ramdesign.dictionaries import MarkerDictionary
 from ramdesign.marker_image import marker_cells
 
 from mapper.camera import Camera
-from mapper.detection.edgefit_kernel import band_kernel, fit_kernel, levels_kernel
 from mapper.camera.rays import LazyRays, RayMap, undistort_pixels
+from mapper.detection import edge_groups, refine_kernel
 
-INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
-OUT_MODULES = 0.5          # window half-widths, in modules across the edge (see the docstring: keep them
-IN_WHITE_MODULES = 0.5     # equal); the inner one may depend on whether the data cell next to the border
-IN_BLACK_MODULES = 0.5     # is white or black
-END_MODULES = 1.15      # leave out this much of each edge next to the corners
-MAX_PIXELS_PER_EDGE = 600
+MIN_MODULE_PX = 4.0          # below this, blur and pixels leave too little border to fit
+HALF_WINDOW_MODULES = 0.5    # pixels this far either side of an edge take part (see the module docstring)
+END_MODULES = 1.15           # outer edges: leave out this much next to the marker's corners
+JUNCTION_MODULES = 0.25      # inner edges: leave out this much next to a change of the black run's depth
 MIN_PIXELS_PER_EDGE = 20
-MIN_MODULE_PX = 4.0      # below this, blur and pixels leave too little border to fit
+MAX_PIXELS_PER_EDGE = 300    # bigger edges use every n-th pixel along the edge (all across it)
+COARSE_PIXELS_PER_EDGE = 100  # the first pass, which only has to bring the windows close
+WIDE_MODULES = 0.25          # candidates for the passes: windows this much wider than the fits'
+REJECT_SIGMAS = 4.0          # an inner edge this far from the homography's line is dropped
+MAX_CHI2 = 9.0               # the marker's edges disagree with one homography: not refined
+LEVEL_TOLERANCE = 0.35       # edges whose ink or paper level is off the outer edges' by this share of the contrast
+SETTLE_PX = 0.05             # refine again while the corners move more than this (undistorted px): a
+                             # window 0.05 px off centre is 1 % asymmetric, a bias of a few ppm
+ACCEPT_PX = 0.15             # a marker whose last pass still moved this much is not refined
+SETTLE_PREDICTED_PX = 0.15   # predicted corners: one pass when it moves them less than this
+MAX_PASSES = 4
+MAX_MOVE_MODULES = 1.0     # a refinement this far from where it started has latched onto something else
+_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """What the refiner measured: corners (n,4,2) px (the input where not refined), ok (n,) bool,
+    covariance (n,4,2,2) px^2 of each corner (zero where not refined), bias (n,4) px (the tone bias each
+    side's edges showed towards black), chi2 (n,) per residual of the homography fit, passes (n,) made."""
+
+    corners: np.ndarray
+    ok: np.ndarray
+    covariance: np.ndarray
+    bias: np.ndarray
+    chi2: np.ndarray
+    passes: np.ndarray
+
+    @property
+    def sigma_px(self) -> np.ndarray:
+        """(n,) RMS over corners and axes of each refined marker's corner standard deviation (NaN if not)."""
+        s = np.sqrt(np.einsum("nkii->n", self.covariance) / 8.0)
+        return np.where(self.ok, s, np.nan)
 
 
 @dataclass
 class EdgeRefiner:
-    """Refines detected marker corners in one camera's images (holds the camera's ray map)."""
+    """Refines detected marker corners in one camera's images (holds the camera's undistorted rays)."""
 
     camera: Camera
     rays: RayMap | LazyRays
     dictionary: MarkerDictionary
+    tone_invariant: bool = True
+
+    def __post_init__(self):
+        import threading
+
+        self._lock = threading.RLock()      # detection threads share one refiner and its caches
 
     @classmethod
-    def for_camera(cls, camera: Camera, dictionary: MarkerDictionary,
-                   rays: RayMap | LazyRays | None = None) -> "EdgeRefiner":
-        """``rays``: a renderer's full ray map to share; by default the rays are undistorted as bands need them."""
-        return cls(camera, rays or LazyRays(camera), dictionary)
+    def for_camera(cls, camera: Camera, dictionary: MarkerDictionary, rays: RayMap | LazyRays | None = None, *,
+                   tone_invariant: bool = True) -> "EdgeRefiner":
+        """``rays``: a renderer's full ray map to share; by default the rays are undistorted as bands need them.
+        ``tone_invariant=False``: fit the outer edges only (exact on a linear sensor, biased by tone curves)."""
+        return cls(camera, rays or LazyRays(camera), dictionary, tone_invariant)
 
     def cells(self, marker_id: int) -> np.ndarray:
         """(m,m) bool, True for black: the marker's cells, border included (cached)."""
@@ -60,123 +110,144 @@ class EdgeRefiner:
             cache[marker_id] = marker_cells(self.dictionary, marker_id)
         return cache[marker_id]
 
-    def refine(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *, passes: int = 1):
-        """Refine (n,4,2) pixel corners of markers ``ids`` in ``gray``.
-
-        Returns (corners (n,4,2) float64, ok (n,) bool). A marker whose edges cannot be fitted (too small,
-        too blurred, cut by the image border, low contrast) is returned unchanged with ok False.
-        """
-        corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
-        n = len(corners)
-        ok = np.ones(n, bool)
-        if n == 0:
-            return corners, ok
-        fx = self.camera.K[0, 0]
-        # undistorted-pixel coordinates of the corners
-        lines = None
-        for _ in range(passes):
-            xu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx     # (n,4,2)
-            if lines is None:
-                p0, p1 = xu, np.roll(xu, -1, axis=1)
-                lines = _line_through(p0, p1)                            # (n,4,3): nx, ny, rho; n outward
-            band = self._band(gray, ids, corners, xu, lines, ok)
-            if band is None:
-                break
-            lines, ok_edges = _fit_edges(band, lines.reshape(-1, 3))
-            lines = lines.reshape(n, 4, 3)
-            ok &= ok_edges.reshape(n, 4).all(axis=1)
-            new_u = _intersections(lines)                                 # (n,4,2) undistorted pixels
-            moved = np.linalg.norm(new_u - xu, axis=2).max(axis=1)
-            ok &= np.isfinite(moved) & (moved < 3.0)
-            new = corners.copy()
-            new[ok] = self.camera.project(np.concatenate([new_u[ok] / fx, np.ones(new_u[ok].shape[:-1] + (1,))],
-                                                         axis=-1))
-            corners = new
-        return corners, ok
-
-    def _band(self, gray, ids, corners, corners_u, lines, ok):
-        """Pixels near each border edge: returns dict of flat arrays with an edge index per pixel."""
-        H, W = gray.shape
-        m = self.dictionary.modules
-        fx = self.camera.K[0, 0]
-        # every band lies within its marker's box grown by the widest reach (1.5 modules + 2 px)
-        lo, hi = corners.min(axis=1), corners.max(axis=1)
-        grow = 1.5 * np.linalg.norm(np.roll(corners_u, -1, axis=1) - corners_u, axis=2).max(axis=1) / m + 3.0
-        self.rays.ensure([(np.floor(lo[i, 0] - grow[i]), np.ceil(hi[i, 0] + grow[i]) + 2,
-                           np.floor(lo[i, 1] - grow[i]), np.ceil(hi[i, 1] + grow[i]) + 2)
-                          for i in range(len(corners)) if ok[i] and np.isfinite(grow[i])])
-        return self._band_compiled(gray, ids, corners, corners_u, lines, ok)
-
-    def inner_cells(self, marker_id: int) -> np.ndarray:
-        """(4,m) bool: the cells just inside each border edge (TL-TR, TR-BR, BR-BL, BL-TL), in edge order."""
-        cache = self.__dict__.setdefault("_inner_cache", {})
+    def depths(self, marker_id: int) -> np.ndarray:
+        """(4, m-2) depth of the black run from each side's outer edge, per data cell (``edge_groups``)."""
+        cache = self.__dict__.setdefault("_depth_cache", {})
         if marker_id not in cache:
-            cells, m = self.cells(marker_id), self.dictionary.modules
-            cache[marker_id] = np.stack([cells[1, :], cells[:, m - 2], cells[m - 2, ::-1], cells[::-1, 1]])
+            cache[marker_id] = edge_groups.depths(self.cells(marker_id))
         return cache[marker_id]
 
-    def _band_compiled(self, gray, ids, corners, corners_u, lines, ok):
-        """The bands of all markers in one compiled call (``tests/oracles.py`` holds the numpy reference)."""
+    def group_table(self, marker_id: int, *, wide: bool = False) -> np.ndarray:
+        """The marker's edge group at every point of its plane (``edge_groups.group_table``, cached);
+        ``wide``: every window WIDE_MODULES wider, no gaps at junctions, overlaps kept (-2): where candidate
+        pixels are taken, so that the passes' windows always lie inside."""
+        cache = self.__dict__.setdefault("_table_cache", {})
+        key = (marker_id, wide)
+        with self._lock:
+            if key in cache:
+                return cache[key]
+            extra = WIDE_MODULES if wide else 0.0
+            cache[key] = edge_groups.group_table(self.depths(marker_id), self.dictionary.modules,
+                                                 END_MODULES - extra, HALF_WINDOW_MODULES + extra,
+                                                 0.0 if wide else JUNCTION_MODULES, wide)
+            return cache[key]
+
+    def _bank(self, ids) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+        """The tables of every marker id seen so far, stacked once (re-stacked only when a new id appears,
+        not per frame: each is 200 x 200), and each of ``ids``' row in them. Detection threads share the
+        refiner: the lock keeps a row index from outrunning the stack it points into."""
+        key = tuple(ids.tolist())
+        with self._lock:
+            last = self.__dict__.get("_bank_last")
+            if last is not None and last[0] == key:
+                return last[2], last[1]                # a tracked target: the same markers frame after frame
+            rows = self.__dict__.setdefault("_bank_rows", {})
+            new = [int(i) for i in ids if int(i) not in rows]
+            if new or "_bank_tables" not in self.__dict__:
+                for i in new:
+                    rows[i] = len(rows)
+                order = sorted(rows, key=rows.get)
+                wides = np.stack([self.group_table(i, wide=True) for i in order])
+                G = 4 * (self.dictionary.modules - 1)
+                self._bank_tables = (np.stack([self.group_table(i) for i in order]), wides,
+                                     np.stack([edge_groups.group_areas(w, G) for w in wides]))
+            which = np.array([rows[int(i)] for i in ids], np.int64)
+            self._bank_last = (key, which, self._bank_tables)
+            return self._bank_tables, which
+
+    def refine(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *, predicted: bool = False):
+        """Refine (n,4,2) pixel corners of markers ``ids`` in ``gray``: (corners (n,4,2), ok (n,) bool).
+        A marker that cannot be refined comes back unchanged with ok False. ``predicted``: the corners come
+        from a prediction (within a few hundredths of a pixel), not a detector: no coarse first pass."""
+        r = self.measure(gray, ids, corners_px, predicted=predicted)
+        return r.corners, r.ok
+
+    def measure(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *,
+                predicted: bool = False) -> Refinement:
+        """``refine`` with each corner's covariance and each side's tone bias."""
+        corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
         n = len(corners)
-        inner = np.stack([self.inner_cells(int(i)) for i in ids])
-        cap = 4 * n * MAX_PIXELS_PER_EDGE
-        x, y, v, e = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap, np.int64)
-        cnt = band_kernel(self.rays.x, self.rays.y, np.ascontiguousarray(gray), float(self.camera.K[0, 0]),
-                          np.ascontiguousarray(corners, float), np.ascontiguousarray(corners_u, float),
-                          np.ascontiguousarray(lines, float), inner, ok, MIN_MODULE_PX, END_MODULES, OUT_MODULES,
-                          IN_BLACK_MODULES, IN_WHITE_MODULES, MAX_PIXELS_PER_EDGE, MIN_PIXELS_PER_EDGE, x, y, v, e)
-        if cnt == 0:
-            return None
-        return {"x": x[:cnt], "y": y[:cnt], "v": v[:cnt], "e": e[:cnt], "n_edges": 4 * n, "ok_marker": ok}
+        m = self.dictionary.modules
+        zero = Refinement(corners, np.zeros(n, bool), np.zeros((n, 4, 2, 2)), np.zeros((n, 4)), np.zeros(n),
+                          np.zeros(n, np.int64))
+        if n == 0:
+            return zero
+        fx = float(self.camera.K[0, 0])
+        H, W = gray.shape[:2]
+        cu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx
+        ok = np.isfinite(cu).all(axis=(1, 2))
+        Hs = np.tile(np.eye(3), (n, 1, 1))
+        Hs[ok] = homographies(_SQUARE * m, cu[ok])
+        # the module's smallest size in the image: a marker seen edge-on has long sides and a thin width
+        mods = np.where(ok, module_px(Hs, m), 0.0)
+        sides = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2)
+        grow = (HALF_WINDOW_MODULES + WIDE_MODULES + 0.25) * sides.max(axis=1) / m + 3.0  # windows; a start off
+        lo, hi = corners.min(axis=1) - grow[:, None], corners.max(axis=1) + grow[:, None]
+        boxes = np.zeros((n, 4), np.int64)
+        ok &= mods >= MIN_MODULE_PX
+        ok &= (lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] <= W - 1) & (hi[:, 1] <= H - 1)
+        boxes[ok] = np.stack([np.floor(lo[ok, 0]), np.ceil(hi[ok, 0]) + 1, np.floor(lo[ok, 1]),
+                              np.ceil(hi[ok, 1]) + 1], axis=1).astype(np.int64)
+        if not ok.any():
+            return zero
+        self.rays.ensure(boxes[ok])
+        bank, which = self._bank(ids)
+        params = np.array([MIN_PIXELS_PER_EDGE, REJECT_SIGMAS, MAX_CHI2, LEVEL_TOLERANCE])
+        first = [] if predicted else [COARSE_PIXELS_PER_EDGE]
+        caps = np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)
+        G = 4 * (m - 1)
+        # a tracked marker's edges look as they did a frame ago: its levels and blur start the fit there
+        last = self.__dict__.setdefault("_last_levels", {})
+        priors = np.full((n, G, 3), np.nan)
+        if predicted:
+            for k, i in enumerate(ids):
+                if int(i) in last:
+                    priors[k] = last[int(i)]
+        bias, chi2, cov, passes = refine_kernel.refine_frame(self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes,
+                                            bank, which, mods, ok, params, self.tone_invariant, caps,
+                                            SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0,
+                                            priors)
+        if predicted:
+            for k, i in enumerate(ids):
+                if ok[k]:
+                    last[int(i)] = priors[k]
+        out = corners.copy()
+        if ok.any():
+            q = np.einsum("nij,kj->nki", Hs[ok], np.c_[_SQUARE * m, np.ones(4)])
+            cu_new = q[..., :2] / q[..., 2:3] / fx
+            out[ok] = self.camera.project(np.concatenate([cu_new, np.ones(cu_new.shape[:-1] + (1,))], axis=-1))
+            moved = np.linalg.norm(out - corners, axis=2).max(axis=1)
+            far = ok & ~(moved < MAX_MOVE_MODULES * mods)          # more than a module from the detector's corners: not trusted
+            ok &= ~far
+            out[far] = corners[far]
+        return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
+                          np.where(ok, chi2, 0.0), passes)
 
 
-def _line_through(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
-    """Lines through p0->p1 (...,2) with the normal pointing to the left of the direction of travel.
-
-    Corners run clockwise on screen (image y down), so "left" of TL->TR is up: out of the marker.
-    """
-    d = p1 - p0
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    n = np.stack([d[..., 1], -d[..., 0]], axis=-1)
-    rho = np.sum(n * p0, axis=-1)
-    return np.concatenate([n, rho[..., None]], axis=-1)
+def module_px(Hs: np.ndarray, m: int) -> np.ndarray:
+    """(n,) the smallest image size of one module, px: the least singular value of each homography's
+    Jacobian d(x, y)/d(u, v) at the marker's centre (marker modules -> undistorted px)."""
+    c = np.array([m / 2.0, m / 2.0, 1.0])
+    p = Hs @ c                                                     # (n,3)
+    w = p[:, 2:3]
+    J = (Hs[:, :2, :2] - p[:, :2, None] * Hs[:, 2:3, :2] / w[..., None]) / w[..., None]
+    return np.linalg.svd(J, compute_uv=False)[:, -1]
 
 
-def _intersections(lines: np.ndarray) -> np.ndarray:
-    """Corner k is where edge k-1 (ending at it) meets edge k (starting at it)."""
-    prev = np.roll(lines, 1, axis=1)
-    A = np.stack([prev[..., :2], lines[..., :2]], axis=-2)            # (n,4,2,2)
-    r = np.stack([prev[..., 2], lines[..., 2]], axis=-1)              # (n,4,2)
-    with np.errstate(all="ignore"):
-        return np.linalg.solve(A, r[..., None])[..., 0]
-
-
-def _fit_edges(band: dict, lines0: np.ndarray, iterations: int = 4):
-    """Fit every edge (the compiled kernel; ``tests/oracles.py`` holds its numpy reference)."""
-    x, y, v, e_full = band["x"], band["y"], band["v"], band["e"]
-    present_ids, starts = np.unique(e_full, return_index=True)
-    counts = np.diff(np.r_[starts, len(v)])
-    e = np.searchsorted(present_ids, e_full)
-    P0 = _initial_parameters(v, e, starts, counts, lines0[present_ids])
-    P, C = fit_kernel(x, y, v, starts.astype(np.int64), counts.astype(np.int64), P0, iterations)
-    return _finish(P, C, counts, present_ids, lines0)
-
-
-def _initial_parameters(v, e, starts, counts, lines):
-    """(n,5) start: the given lines, levels from each edge's 15th and 85th intensity percentiles (the band is
-    half dark, half light), sigma 1."""
-    lo, hi = levels_kernel(v, starts.astype(np.int64), counts.astype(np.int64), 0.15, 0.85)
-    theta = np.arctan2(lines[:, 1], lines[:, 0])
-    return np.stack([theta, lines[:, 2].copy(), lo, hi - lo, np.zeros(len(lines))], axis=1)
-
-
-def _finish(P, C, counts, present_ids, lines0):
-    """Lines (E,3) and per-edge success: enough contrast, a plausible blur, residuals small against it."""
-    th, rh, aa, bb_, ls = P.T
-    rms = np.sqrt(C / np.maximum(counts, 1))
-    ok_p = (bb_ > 8.0) & (np.exp(ls) < 4.0) & (rms < 0.25 * np.abs(bb_)) & np.isfinite(rh)
-    lines = np.array(lines0, float).copy()
-    lines[present_ids] = np.stack([np.cos(th), np.sin(th), rh], axis=1)
-    ok = np.zeros(len(lines0), bool)
-    ok[present_ids] = ok_p
-    return lines, ok
+def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """(n,3,3) homographies mapping the four points ``src`` (4,2) onto each ``dst`` (n,4,2), h33 = 1."""
+    n = len(dst)
+    A = np.zeros((n, 8, 8))
+    b = np.zeros((n, 8))
+    for k in range(4):
+        u, v = src[k]
+        x, y = dst[:, k, 0], dst[:, k, 1]
+        A[:, 2 * k, 0:3] = [u, v, 1.0]
+        A[:, 2 * k, 6] = -u * x
+        A[:, 2 * k, 7] = -v * x
+        A[:, 2 * k + 1, 3:6] = [u, v, 1.0]
+        A[:, 2 * k + 1, 6] = -u * y
+        A[:, 2 * k + 1, 7] = -v * y
+        b[:, 2 * k], b[:, 2 * k + 1] = x, y
+    h = np.linalg.solve(A, b[..., None])[..., 0]
+    return np.concatenate([h, np.ones((n, 1))], axis=1).reshape(n, 3, 3)

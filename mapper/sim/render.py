@@ -85,12 +85,15 @@ def _bbox(camera: Camera, T_cam_layer: np.ndarray, outline: np.ndarray, margin: 
 
 
 def render_layers(rays: RayMap, layers: list[Layer], T_cam_ram: np.ndarray, shade: dict[str, float], *,
-                  point_samples: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  point_samples: int | None = None,
+                  row_poses: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Integrate every front-facing layer over every pixel.
 
     shade: layer name -> radiometric factor (lighting) multiplied into its value.
     point_samples: None integrates in closed form; N point-samples N x N per pixel (the benchmark's
         baseline; polygons stay exact).
+    row_poses: (H,4,4) T_cam_ram of each image row (a rolling shutter: rows exposed at different times);
+        each row is then rendered exactly through its own pose. ``T_cam_ram`` decides the culling.
     Returns (value (H,W), cover (H,W)) float64.
     """
     cam = rays.camera
@@ -103,13 +106,24 @@ def render_layers(rays: RayMap, layers: list[Layer], T_cam_ram: np.ndarray, shad
             continue
         tex = layer.texture
         box = _bbox(cam, T, tex.outline())
+        if row_poses is not None:
+            boxes = [b for b in (box, *(_bbox(cam, row_poses[r] @ layer.T_ram_layer, tex.outline())
+                                        for r in (0, len(row_poses) // 2, -1))) if b is not None]
+            box = (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
+                   max(b[3] for b in boxes)) if boxes else None
         if box is None:
             continue
         x0, x1, y0, y1 = box
         sl = (slice(y0, y1), slice(x0, x1))
         x, y = rays.x[sl], rays.y[sl]
-        # plane (qx, qy, 1) -> ray * depth is H = [r1 r2 t]; rays -> plane is its inverse
-        a = np.linalg.inv(np.column_stack([T[:3, 0], T[:3, 1], o_cam]))
+        # plane (qx, qy, 1) -> ray * depth is H = [r1 r2 t]; rays -> plane is its inverse (one per row with a
+        # rolling shutter: its entries are then (rows, 1) columns that broadcast along the row)
+        if row_poses is None:
+            a = np.linalg.inv(np.column_stack([T[:3, 0], T[:3, 1], o_cam]))
+        else:
+            Tr = row_poses[y0:y1] @ layer.T_ram_layer
+            a = np.linalg.inv(np.stack([Tr[:, :3, 0], Tr[:, :3, 1], Tr[:, :3, 3]], axis=-1))[:, None]
+            a = np.moveaxis(a, (2, 3), (0, 1))        # a[i, j] is then a (rows, 1) column
         h3 = a[2, 0] * x + a[2, 1] * y + a[2, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / h3

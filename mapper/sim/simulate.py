@@ -1,4 +1,5 @@
-"""Synthetic frames with exact truth: the target model rendered along a trajectory, through the sensor effects.
+"""Synthetic frames with exact truth: the target model rendered along a trajectory, through the sensor effects
+and a camera's processing (``camera_processing``: a webcam's by default).
 
 ``SimConfig`` holds every knob (frozen); ``Simulator`` renders frame k deterministically from the config's
 seed, so the same config gives the same frames and truth.
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterator
+from typing import Iterator, Literal, get_args
 
 import numpy as np
 
@@ -19,11 +20,13 @@ from mapper.sim import sensor as effects
 from mapper.sim.background import background_image, environment_texture
 from mapper.camera import Camera
 from mapper.camera.rays import RayMap
+from mapper.sim.camera_processing import PROFILE_NAMES, CameraProcessing, camera_profile
 from mapper.sim.render import render_layers
 from mapper.sim.target import TargetModel
 from mapper.sim.trajectory import Trajectory, orbit, stations
 
-TRAJECTORIES = ("orbit", "stations", "handheld")
+Trajectory_ = Literal["orbit", "stations", "handheld"]
+TRAJECTORIES = get_args(Trajectory_)
 LIGHT_CAM = np.array([-0.3, -0.5, -1.0]) / np.linalg.norm([-0.3, -0.5, -1.0])   # towards the lamp, camera frame
 
 
@@ -31,7 +34,7 @@ LIGHT_CAM = np.array([-0.3, -0.5, -1.0]) / np.linalg.norm([-0.3, -0.5, -1.0])   
 class SimConfig:
     """Everything that decides a simulated video. Distances in meters, angles in degrees."""
 
-    trajectory: str = "orbit"
+    trajectory: Trajectory_ = "orbit"
     frames: int | None = None         # None: the trajectory's default (orbit/handheld 450, stations 30 each)
     seed: int = 0
     target_seed: int | None = None    # seed of the as-built perturbation; None: ``seed``. The same value in
@@ -48,7 +51,9 @@ class SimConfig:
     vignetting: float = 0.15
     exposure_jitter: float = 0.05
     occluder_prob: float = 0.0
-    jpeg_quality: int = 92
+    camera_profile: str = "webcam"    # the camera's processing (camera_processing.PROFILE_NAMES)
+    jpeg_quality: int | None = None   # None: the profile's
+    rolling_shutter_ms: float | None = None   # None: the profile's (0 in every named profile)
     fps: float = 30.0
 
     def n_frames(self) -> int:
@@ -64,8 +69,13 @@ class SimConfig:
         if self.trajectory == "stations" and self.n_frames() < self.n_stations:
             raise UserError(f"--frames {self.n_frames()} is fewer than the {self.n_stations} stations: "
                             "give at least one frame per station")
-        if not (0 < self.jpeg_quality <= 100):
+        if self.jpeg_quality is not None and not (0 < self.jpeg_quality <= 100):
             raise UserError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
+        if self.camera_profile not in PROFILE_NAMES:
+            raise UserError(f"--camera-profile must be one of {', '.join(PROFILE_NAMES)}, got {self.camera_profile!r}")
+        if self.rolling_shutter_ms is not None and not (0 <= self.rolling_shutter_ms < 1000.0 / self.fps):
+            raise UserError(f"--rolling-shutter-ms must be between 0 and the frame interval, got "
+                            f"{self.rolling_shutter_ms:g}")
         if self.as_built_mm < 0 or self.as_built_deg < 0:
             raise UserError("--as-built-mm and --as-built-deg must not be negative")
         if self.distance_m is not None and not (0 < self.distance_m[0] <= self.distance_m[1]):
@@ -104,8 +114,16 @@ class Simulator:
         """point_samples: None renders in closed form; N uses N x N point samples (benchmark baseline)."""
         self.model, self.camera, self.cfg = model, camera, cfg.validate()
         self.point_samples = point_samples
-        seeds = np.random.SeedSequence(cfg.seed).spawn(3)
+        seeds = np.random.SeedSequence(cfg.seed).spawn(4)
         self._frame_seed = seeds[2]
+        cam_rng = np.random.default_rng(seeds[3])
+        self.processing: CameraProcessing = camera_profile(cfg.camera_profile, cam_rng,
+                                                           rolling_shutter_ms=cfg.rolling_shutter_ms)
+        if cfg.jpeg_quality is not None:
+            from dataclasses import replace
+
+            self.processing = replace(self.processing, jpeg_quality=int(cfg.jpeg_quality))
+        self._wb_gains = self.processing.draw_wb_gains(cam_rng)
         self.trajectory = make_trajectory(cfg, model, np.random.default_rng(seeds[0]))
         check_trajectory(self.trajectory, model)
         self.rays = RayMap.of(camera)
@@ -126,16 +144,19 @@ class Simulator:
             out[layer.name] = 0.35 + 0.65 * max(0.0, float(-n_cam @ -LIGHT_CAM))
         return out
 
-    def frame(self, k: int) -> tuple[np.ndarray, dict]:
-        """(image (H,W) uint8, truth {frame, T_cam_ram, corners_px}) of frame k."""
+    def camera_image(self, k: int) -> tuple[np.ndarray, dict]:
+        """(what the camera hands its encoder for frame k: (H,W) uint8 grey or (H,W,3) BGR, truth {frame,
+        T_cam_ram, corners_px[, station]}). The encoder (MJPG at ``processing.jpeg_quality``) comes after."""
         cfg = self.cfg
         rng = np.random.default_rng([self._frame_seed.entropy, k])
         T = self.trajectory.T_cam_ram[k]
-        value, cover = render_layers(self.rays, self.layers, T, self.shade(T), point_samples=self.point_samples)
+        rows = self.row_poses(k) if self.processing.rolling_shutter_ms > 0 else None
+        value, cover = render_layers(self.rays, self.layers, T, self.shade(T), point_samples=self.point_samples,
+                                     row_poses=rows)
         R_world_cam = invert_T(self.trajectory.T_cam_world[k])[:3, :3]
         bg = background_image(self.rays, self.texture, R_world_cam)
         img = (value + (1.0 - cover) * bg).astype(np.float32)
-        corners = self._visible_corners(T)
+        corners = self._visible_corners(T, rows)
         if cfg.occluder_prob > 0 and rng.uniform() < cfg.occluder_prob and corners:
             allc = np.vstack(list(corners.values()))
             occ = effects.occluder_mask(img.shape, rng, np.r_[allc.min(axis=0), allc.max(axis=0)])
@@ -147,19 +168,52 @@ class Simulator:
             frac = cfg.exposure_fraction or 0.15
             dx, dy = self._image_motion(k) * frac
             img = effects.motion_blur(img, dx, dy)
-        img = effects.sensor_noise(img, rng, sigma_dn=cfg.noise_sigma_dn, shot_dn=cfg.shot_noise_dn)
+        out = self.processing.apply(img, rng, noise_sigma_dn=cfg.noise_sigma_dn, shot_noise_dn=cfg.shot_noise_dn,
+                                    wb_gains=self._wb_gains)
         truth = {"frame": k, "T_cam_ram": T.tolist(),
                  "corners_px": {str(mid): c.tolist() for mid, c in sorted(corners.items())}}
         if self.trajectory.station[k] >= 0:
             truth["station"] = int(self.trajectory.station[k])
-        return effects.quantize(img), truth
+        return out, truth
+
+    def frame(self, k: int) -> tuple[np.ndarray, dict]:
+        """(the grey image (H,W) uint8 a reader of the video gets for frame k, after the camera's compression;
+        truth as in ``camera_image``)."""
+        from mapper.sim.camera_processing import jpeg_roundtrip
+
+        img, truth = self.camera_image(k)
+        return jpeg_roundtrip(img, self.processing.jpeg_quality), truth
+
+    def row_poses(self, k: int) -> np.ndarray:
+        """(H,4,4) T_cam_ram of every image row of frame k under the rolling shutter: rows are read out top to
+        bottom over ``rolling_shutter_ms``, centred on the frame's time, the pose interpolated along the
+        trajectory (rotation by its rotation vector, translation linearly)."""
+        from ramdesign.transforms import R_from_r, r_from_R
+
+        H = self.camera.height
+        T = self.trajectory.T_cam_ram
+        f = ((np.arange(H) + 0.5) / H - 0.5) * self.processing.rolling_shutter_ms * 1e-3 * self.cfg.fps
+        out = np.empty((H, 4, 4))
+        for sign in (1, -1):
+            j = min(max(k + sign, 0), len(T) - 1)
+            sel = (f >= 0) if sign > 0 else (f < 0)
+            D = T[j] @ invert_T(T[k])
+            r, dt = r_from_R(D[:3, :3]), D[:3, 3]
+            steps = np.abs(f[sel]) if j != k else np.zeros(sel.sum())
+            for i, s in zip(np.flatnonzero(sel), steps):
+                M = np.eye(4)
+                M[:3, :3] = R_from_r(s * r)
+                M[:3, 3] = s * dt
+                out[i] = M @ T[k]
+        return out
 
     def frames(self) -> Iterator[tuple[np.ndarray, dict]]:
         for k in range(len(self)):
             yield self.frame(k)
 
-    def _visible_corners(self, T_cam_ram: np.ndarray) -> dict[int, np.ndarray]:
-        """Exact projected corners of every marker facing the camera and wholly inside the image."""
+    def _visible_corners(self, T_cam_ram: np.ndarray, rows: np.ndarray | None = None) -> dict[int, np.ndarray]:
+        """Exact projected corners of every marker facing the camera and wholly inside the image; with a
+        rolling shutter (``rows``, each row's pose), each corner seen through the pose of the row it lands in."""
         out = {}
         for s in self.model.stickers:
             Tm = T_cam_ram @ s.T_ram_marker
@@ -169,9 +223,28 @@ class Simulator:
             if np.any(p[:, 2] <= 0):
                 continue
             uv = self.camera.project(p)
+            if rows is not None:
+                uv = np.array([self._rolling_projection(rows, c, q) for c, q in zip(s.corners_m(), uv)])
             if np.all((uv >= 1.0) & (uv <= [self.camera.width - 2.0, self.camera.height - 2.0])):
                 out[s.marker_id] = uv
         return out
+
+    def _rolling_projection(self, rows: np.ndarray, X_ram: np.ndarray, uv0: np.ndarray) -> np.ndarray:
+        """The pixel where point X is seen when each row has its own pose: the fixed point of "project
+        through the pose of the row the point lands in" (rows interpolated), from the global-shutter pixel."""
+        H = len(rows)
+        uv = uv0
+        for _ in range(6):
+            v = float(np.clip(uv[1], 0.0, H - 1.0))
+            r0 = int(np.floor(min(v, H - 2.0)))
+            w = v - r0
+            p0 = transform_points(rows[r0], X_ram[None])[0]
+            p1 = transform_points(rows[r0 + 1], X_ram[None])[0]
+            new = self.camera.project(((1 - w) * p0 + w * p1)[None])[0]
+            if abs(new[1] - uv[1]) < 1e-9:
+                return new
+            uv = new
+        return uv
 
     def _image_motion(self, k: int) -> np.ndarray:
         """Image velocity of the target centre, pixels per frame (central difference)."""

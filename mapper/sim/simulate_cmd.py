@@ -27,13 +27,13 @@ def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict
                              (cam.width, cam.height), isColor=True)
     if not writer.isOpened():
         raise UserError(f"cannot open a video writer for {path}")
-    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, float(sim.cfg.jpeg_quality))
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, float(sim.processing.jpeg_quality))
     frames = []
     progress = bar(total=len(sim), desc="rendering", enabled=not quiet)
     try:
         for k in range(len(sim)):
-            img, truth = sim.frame(k)
-            writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))   # the MJPEG encoder wants 3 channels
+            img, truth = sim.camera_image(k)
+            writer.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))   # MJPEG wants 3 channels
             frames.append(truth)
             progress.update(1)
     finally:
@@ -84,11 +84,12 @@ def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Pa
         truth = {"provenance": provenance(), "units": "m",
                  "markers": {str(s.marker_id): s.corners_m().tolist() for s in built.stickers},
                  "simulation": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+                 "camera_processing": sim.processing.describe(),
                  "frames": frames}
         (tmp / "truth.json").write_text(json.dumps(truth) + "\n")
         cv2.imwrite(str(tmp / "preview.png"), contact_sheet(tmp / "video.avi"))
     if not quiet:
         seen = np.mean([len(f["corners_px"]) for f in frames])
-        print(f"wrote {out}/: video.avi ({len(frames)} frames, {seen:.1f} markers visible per frame), camera.yml, "
-              "truth.json, truth_map.yml, preview.png", file=sys.stderr)
+        print(f"wrote {out}/: video.avi ({len(frames)} frames, {seen:.1f} markers visible per frame, camera "
+              f"{sim.processing.describe()}), camera.yml, truth.json, truth_map.yml, preview.png", file=sys.stderr)
     return truth

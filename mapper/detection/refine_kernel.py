@@ -1,0 +1,177 @@
+"""The corner refinement of a frame in one compiled call (numba): for every marker, its candidate pixels
+scanned once, then passes of select, fit, check and solve until its corners settle (``corners.py`` says
+what and why; the pieces are ``edge_groups``, ``edgefit_kernel`` and ``homography_kernel``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mapper.detection import edge_groups, edgefit_kernel, homography_kernel
+from mapper.detection.edge_groups import TABLE_STEP, bucket, classify_points, marker_line, scan_box
+from mapper.detection.edgefit_kernel import fit_edges, levels, line_statistics
+from mapper.detection.homography_kernel import corner_covariance, corners_of, homography_solve
+from mapper.jit import njit
+
+DEPS = (edge_groups, edgefit_kernel, homography_kernel)
+
+
+@njit(deps=DEPS)
+def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, prior, max_pixels):
+    """One marker, one pass over its candidate pixels (cX, cY, cV, the first nc): classify them through the
+    marker's ``group_table`` and H, fit the edges (at most ``max_pixels`` each), check them, solve H and the
+    tone bias. params: (min_pixels, reject, max_chi2, level_tolerance); prior (G,3): each group's levels and
+    log blur from the pass before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner
+    covariance (4,2,2), the groups' (a, b, log sigma) (G,3))."""
+    min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
+    G = 4 * (m - 1)
+    fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior)
+    Hinv = np.linalg.inv(H)
+    Gr = np.empty(nc, np.int64)
+    B = np.empty(nc)
+    classify_points(cX, cY, nc, Hinv, table, m, Gr, B)
+    X, Y, V, starts_all, cnt = bucket(cX, cY, cV, Gr, B, nc, G, max_pixels, mod_px)
+    # the groups with enough pixels (all four outer edges are needed)
+    ng = 0
+    for g in range(G):
+        if cnt[g] >= min_pixels and (tone_invariant or g % (m - 1) == 0):
+            ng += 1
+    gidx = np.zeros(ng, np.int64)
+    t = 0
+    for g in range(G):
+        if cnt[g] >= min_pixels and (tone_invariant or g % (m - 1) == 0):
+            gidx[t] = g
+            t += 1
+    gside = gidx // (m - 1)
+    gk = gidx % (m - 1)
+    n_outer = 0
+    for t in range(ng):
+        if gk[t] == 0:
+            n_outer += 1
+    if n_outer < 4:
+        return fail
+    st, ct = starts_all[gidx], cnt[gidx]
+    lo, hi = levels(V, st, ct, 0.15, 0.85)
+    P = np.zeros((ng, 5))
+    for t in range(ng):
+        L0, L1, L2 = marker_line(gside[t], gk[t], m)
+        l0 = Hinv[0, 0] * L0 + Hinv[1, 0] * L1 + Hinv[2, 0] * L2
+        l1 = Hinv[0, 1] * L0 + Hinv[1, 1] * L1 + Hinv[2, 1] * L2
+        l2 = Hinv[0, 2] * L0 + Hinv[1, 2] * L1 + Hinv[2, 2] * L2
+        nn = math.sqrt(l0 * l0 + l1 * l1)
+        P[t, 0] = math.atan2(l1, l0)
+        P[t, 1] = -l2 / nn
+        pr = prior[gidx[t]]
+        if math.isfinite(pr[0]):
+            P[t, 2], P[t, 3], P[t, 4] = pr[0], pr[1], pr[2]
+        else:
+            P[t, 2] = lo[t]
+            P[t, 3] = hi[t] - lo[t]
+    AA = np.zeros((ng, 5, 5))
+    C = fit_edges(X, Y, V, st, ct, P, 6, AA)
+    levels_out = np.full((G, 3), np.nan)
+    for t in range(ng):
+        levels_out[gidx[t], 0], levels_out[gidx[t], 1], levels_out[gidx[t], 2] = P[t, 2], P[t, 3], P[t, 4]
+    good = np.zeros(ng, np.bool_)
+    for t in range(ng):
+        rms = math.sqrt(C[t] / max(ct[t], 1))
+        good[t] = (P[t, 3] > 8.0 and math.exp(P[t, 4]) < 4.0 and rms < 0.25 * abs(P[t, 3])
+                   and math.isfinite(P[t, 1]))
+    # the four outer edges see the same ink and paper: levels that disagree mean a window off the border
+    ob = np.zeros(4)
+    oa = np.zeros(4)
+    t4 = 0
+    for t in range(ng):
+        if gk[t] == 0:
+            if not good[t]:
+                return fail
+            ob[t4] = P[t, 3]
+            oa[t4] = P[t, 2]
+            t4 += 1
+    b_med, a_med = np.median(ob), np.median(oa)
+    for t in range(ng):
+        off = abs(P[t, 3] - b_med) > level_tol * b_med or abs(P[t, 2] - a_med) > level_tol * b_med
+        if off:
+            if gk[t] == 0:
+                return fail
+            good[t] = False
+    sd_d, sd_t, cen = line_statistics(X, Y, st, ct, P, C, AA)
+    nrm = np.zeros((ng, 2))
+    for t in range(ng):
+        nrm[t, 0], nrm[t, 1] = math.cos(P[t, 0]), math.sin(P[t, 0])
+        if not good[t]:
+            sd_d[t], sd_t[t] = 1e6, 1e6
+    Hn, bias, used, chi2, JtJ = homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H, 10, reject)
+    if not (chi2 <= max_chi2):
+        return fail
+    if not tone_invariant:
+        bias[:] = 0.0
+    return True, Hn, bias, chi2, corner_covariance(Hn, JtJ, chi2, m), levels_out
+
+
+@njit(deps=DEPS)
+def refine_frame(rx, ry, gray, fx, Hs, boxes, bank, which, mods, ok, params, tone_invariant, caps, settle, accept,
+                 settle_first, priors):
+    """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
+    then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
+    the windows close), until the corners move less than ``settle`` px or twice their own standard
+    deviation, the first pass less than ``settle_first`` px (0 after a detector's corners; a prediction's
+    windows are already close, so a small first move is its noise); a marker whose last pass still moved
+    ``accept`` px or more is not refined.
+
+    Hs (n,3,3) start and result; bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
+    (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
+    seen; which (n,) each marker's row in them; ok (n,) in and out; priors (n,G,3) each marker's edge levels
+    and log blur to start from (NaN: none; a tracked marker's from the frame before), and its result. Returns (bias (n,4) px, chi2 (n,),
+    corner covariance (n,4,2,2) undistorted px^2, passes (n,) int)."""
+    tables, wides, wide_areas = bank
+    n = Hs.shape[0]
+    m = int(round(tables.shape[1] * TABLE_STEP)) - 2
+    bias = np.zeros((n, 4))
+    chi2 = np.zeros(n)
+    cov = np.zeros((n, 4, 2, 2))
+    passes = np.zeros(n, np.int64)
+    before = np.zeros((4, 2))
+    after = np.zeros((4, 2))
+    for i in range(n):
+        if not ok[i]:
+            continue
+        H = Hs[i].copy()
+        box = boxes[i]
+        area = (box[1] - box[0]) * (box[3] - box[2])
+        cX, cY, cV = np.empty(area), np.empty(area), np.empty(area)
+        w = which[i]
+        strides = np.ones(wide_areas.shape[1], np.int64)
+        for g in range(wide_areas.shape[1]):
+            expected = wide_areas[w, g] * mods[i] * mods[i]
+            strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
+        nc = scan_box(rx, ry, gray, fx, np.linalg.inv(H), box, wides[w], strides, m, mods[i], cX, cY, cV)
+        moved = np.inf
+        prior = priors[i].copy()
+        for p in range(caps.shape[0]):
+            res = refine_marker(cX, cY, cV, nc, H, tables[w], m, mods[i], params, tone_invariant, prior, caps[p])
+            passes[i] = p + 1
+            if not res[0]:
+                moved = np.inf
+                break
+            prior = res[5]
+            corners_of(H, m, before)
+            corners_of(res[1], m, after)
+            H = res[1]
+            bias[i], chi2[i], cov[i] = res[2], res[3], res[4]
+            moved = 0.0
+            for c in range(4):
+                moved = max(moved, math.hypot(after[c, 0] - before[c, 0], after[c, 1] - before[c, 1]))
+            # a move within twice the corners' own noise is the noise: another pass cannot do better
+            sigma = 0.0
+            for c in range(4):
+                sigma += cov[i, c, 0, 0] + cov[i, c, 1, 1]
+            limit = max(settle, 2.0 * math.sqrt(sigma / 8.0))
+            if (p > 0 and moved < limit) or (p == 0 and moved < settle_first):
+                break
+        ok[i] = moved < accept
+        Hs[i] = H
+        priors[i] = prior
+    return bias, chi2, cov, passes
