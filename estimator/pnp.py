@@ -15,6 +15,7 @@ import numpy as np
 
 from mapper.camera import Camera
 from mapper.camera.projection import project
+from mapper.detection.corners import DETECTOR_SIGMA_PX
 from ramdesign.transforms import nearest_rotation
 
 
@@ -55,15 +56,12 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray
     T[:3, :3], T[:3, 3] = R, t
     return T, A, r
 
-UNREFINED_SIGMA_PX = 0.3      # a detector's corners beside refined ones (OpenCV's are 0.2-0.6 px off)
-
-
 def marker_weights(sigma_px: np.ndarray | None, n: int) -> np.ndarray:
     """(n,) relative weights 1/sigma^2 of n markers, 1 at the median sigma (all 1 without sigmas); an
-    unknown sigma (NaN) counts as UNREFINED_SIGMA_PX."""
+    unknown sigma (NaN) counts as the detector's (``corners.DETECTOR_SIGMA_PX``)."""
     if sigma_px is None or not np.isfinite(sigma_px).any():
         return np.ones(n)
-    s = np.where(np.isfinite(sigma_px) & (sigma_px > 0), sigma_px, UNREFINED_SIGMA_PX)
+    s = np.where(np.isfinite(sigma_px) & (sigma_px > 0), sigma_px, DETECTOR_SIGMA_PX)
     s = np.maximum(s, 0.005)
     ref = float(np.median(s))
     return (ref / s) ** 2
@@ -86,7 +84,7 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
     two remain. None when no marker of the map is seen.
 
     sigma_px (n,): each marker's corner standard deviation (the refiner's; NaN: a detector's corners among
-    refined ones, UNREFINED_SIGMA_PX). Markers weigh
+    refined ones, ``corners.DETECTOR_SIGMA_PX``). Markers weigh
     by 1/sigma^2, so a small or oblique marker, which comes and goes between frames, moves the pose little."""
     import cv2
 

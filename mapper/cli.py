@@ -75,6 +75,21 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run_calibrate)
 
+    p = sub.add_parser("detect", help="every frame's detected and refined marker corners, as JSON",
+                       description="Detect the markers in every frame of a video (folder of images, glob) and "
+                                   "refine their corners; write them as JSON for other tools: per frame and marker "
+                                   "the four corners (px, TL TR BR BL, OpenCV's pixel convention), whether they "
+                                   "were refined, and their standard deviation.")
+    p.add_argument("input", help="video file, folder of images (natural order) or glob")
+    p.add_argument("--camera", type=Path, required=True, help="OpenCV camera file of the camera that filmed it")
+    p.add_argument("--dictionary", default="ARUCO_MIP_36h12", help="marker dictionary (default ARUCO_MIP_36h12)")
+    p.add_argument("--no-refine", action="store_true", help="OpenCV's corners only (no edge refinement)")
+    p.add_argument("--workers", type=int, help="detection threads (default: all cores)")
+    p.add_argument("--out", type=Path, required=True, help="JSON file to write")
+    p.add_argument("--force", action="store_true", help="overwrite --out")
+    p.add_argument("--quiet", action="store_true", help="no progress or summary")
+    p.set_defaults(run=run_detect)
+
     p = sub.add_parser("map", help="measure the target's marker map from a video", description=MAP_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", help="video file, folder of images (natural order) or glob")
@@ -83,6 +98,9 @@ def register(sub) -> None:
     p.add_argument("--dictionary", default="ARUCO_MIP_36h12")
     p.add_argument("--design", type=Path, help="design.yml: express the map in the RAM frame, report deviations")
     p.add_argument("--refine-intrinsics", action="store_true", help="also refine the camera; writes OUT_camera.yml")
+    p.add_argument("--no-refine", action="store_true",
+                   help="OpenCV's corners for every marker instead of the edge refinement (a baseline; much less "
+                        "accurate)")
     p.add_argument("--report", type=Path, help="folder for the pictures and report.pdf")
     p.add_argument("--workers", type=int, help="processes for detection (default: all cores)")
     p.add_argument("--out", type=Path, required=True, help="map file to write (.yml)")
@@ -151,12 +169,20 @@ def run_calibrate(args) -> int:
     return 0
 
 
+def run_detect(args) -> int:
+    from mapper.detection.detect_cmd import run_detect as work
+
+    work(args.input, args.camera, args.dictionary, args.out, refine=not args.no_refine, force=args.force,
+         quiet=args.quiet, workers=args.workers)
+    return 0
+
+
 def run_map(args) -> int:
     from mapper.solve.map_cmd import run_map as work
 
     work(args.input, args.camera, args.marker_mm, args.dictionary, out=args.out, design=args.design,
          refine_intrinsics=args.refine_intrinsics, report=args.report, force=args.force, quiet=args.quiet,
-         verbose=args.verbose, workers=args.workers)
+         verbose=args.verbose, workers=args.workers, refine=not args.no_refine)
     return 0
 
 

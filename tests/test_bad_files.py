@@ -13,6 +13,7 @@ RAM = [sys.executable, "-m", "estimator.main"]
 # subcommand -> (arguments with {placeholders} for good files, the file arguments to spoil: a position or a flag)
 CASES = {
     "calibrate": (["{video}", "--board", "{board}", "--out", "{out}/cam.yml"], [0, "--board"]),
+    "detect": (["{video}", "--camera", "{camera}", "--out", "{out}/det.json"], [0, "--camera"]),
     "map": (["{video}", "--camera", "{camera}", "--design", "{design}", "--out", "{out}/map.yml"],
             [0, "--camera", "--design"]),
     "simulate": (["--design", "{design}", "--camera", "{camera}", "--frames", "2", "--out", "{out}/sim"],
@@ -91,7 +92,7 @@ def test_every_file_argument_fails_cleanly(good, tmp_path, command, kind):
         if kind == "other kind":
             # a valid file of the toolkit's, given where another kind is expected
             swap = files["camera"] if which not in ("--camera",) else files["map"]
-            if which == 0 and command in ("calibrate", "map", "estimate"):
+            if which == 0 and command in ("calibrate", "map", "estimate", "detect"):
                 swap = files["truth"]
             path = str(swap)
         else:

@@ -53,8 +53,9 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
                           "--design", str(simulated / "design.yml"), "--report", str(tmp_path / "report"),
                           "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
-    # not on a terminal: no progress bar, no solver chatter, one summary line
-    assert res.stderr.count("\n") == 1 and res.stderr.startswith("wrote "), res.stderr
+    # not on a terminal: no progress bar, no solver chatter; what was detected, and what was written
+    lines = res.stderr.splitlines()
+    assert len(lines) == 2 and "refined" in lines[0] and lines[1].startswith("wrote "), res.stderr
     mm = MarkerMap.load(out)
     truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
     assert mm.ids == sorted(truth)
@@ -117,7 +118,7 @@ def test_refined_corners_and_their_map_through_the_python_api(simulated):
     cam = Camera.load(sim / "camera.yml")
     truth = json.loads((sim / "truth.json").read_text())
     dets = detect_all(open_video(sim / "video.avi"), cam, resolve_dictionary("ARUCO_MIP_36h12"), progress=False)
-    errs, errs_cv, per = [], [], []
+    errs, per, small = [], [], []
     for d, f in zip(dets, truth["frames"]):
         for i, mid in enumerate(d.ids):
             t = f["corners_px"].get(str(mid))
@@ -125,14 +126,14 @@ def test_refined_corners_and_their_map_through_the_python_api(simulated):
                 continue
             t = np.array(t)
             errs.append(d.corners[i] - t)
-            errs_cv.append(d.corners_cv[i] - t)
+            small.append(d.module_px[i] < 4.0)
             per.append(np.sum(np.linalg.norm(d.corners[i] - np.roll(d.corners[i], -1, 0), axis=1))
                        / np.sum(np.linalg.norm(t - np.roll(t, -1, 0), axis=1)) - 1)
-    e = np.concatenate(errs)
-    e_cv = np.concatenate(errs_cv)
-    rms = np.sqrt(np.mean(np.sum(e ** 2, axis=1)))
+    e = np.linalg.norm(np.stack(errs), axis=2)              # (markers, 4) through the default webcam processing
+    small = np.array(small)
     assert len(errs) > 200
-    assert rms < 0.06, rms          # through the default webcam processing (0.05 px on 450 frames: the bench)
+    assert np.sqrt(np.mean(e[~small] ** 2)) < 0.06, np.sqrt(np.mean(e[~small] ** 2))
+    assert np.sqrt(np.mean(e ** 2)) < 0.09, np.sqrt(np.mean(e ** 2))    # modules of 2.5-4 px included
     assert abs(np.mean(per)) < 100e-6, np.mean(per)            # no scale bias
     ours = build_map(dets, cam, MapperConfig(marker_m=0.088)).marker_map("ARUCO_MIP_36h12", 0.088)
     t = {int(k): np.array(v) for k, v in truth["markers"].items()}
@@ -150,7 +151,7 @@ def test_real_tagslam_detections_agree_with_the_reference():
         ids = np.array([t["id"] for t in fr["tags"]])
         # TagSLAM's corner order is (-s,-s), (s,-s), (s,s), (-s,s): reversed, it is TL TR BR BL
         c = np.array([np.array(t["corners"])[[3, 2, 1, 0]] for t in fr["tags"]])
-        dets.append(FrameDetections(k, ids, c, c, np.ones(len(ids), bool)))
+        dets.append(FrameDetections.of(k, ids, c))
     res = build_map(dets, cam, MapperConfig(marker_m=0.16, dedupe_px=0.0))
     mm = res.marker_map("TAG36h11", 0.16)
     ref = {}
@@ -179,7 +180,7 @@ def test_disconnected_graph_names_the_pieces():
         c = np.array([truth["corners_px"][str(i)] for i in ids])
         # pretend two groups are never seen together: keep only {0,1} in even frames, {5,6,...} in odd
         keep = np.isin(ids, [0, 1, 2, 3, 4]) if k % 2 == 0 else ~np.isin(ids, [0, 1, 2, 3, 4])
-        dets.append(FrameDetections(k, ids[keep], c[keep], c[keep], np.ones(keep.sum(), bool)))
+        dets.append(FrameDetections.of(k, ids[keep], c[keep]))
     with pytest.raises(UserError, match=r"separate groups.*\|"):
         build_map(dets, cam, MapperConfig(marker_m=0.088))
 
@@ -187,7 +188,7 @@ def test_disconnected_graph_names_the_pieces():
 def test_no_frame_with_two_markers_is_an_error():
     cam = thesis_webcam()
     c = marker_corners_local(1.0)[:, :2] * 50 + 300
-    dets = [FrameDetections(k, np.array([3]), c[None], c[None], np.array([True])) for k in range(5)]
+    dets = [FrameDetections.of(k, np.array([3]), c[None]) for k in range(5)]
     with pytest.raises(UserError, match="two markers"):
         build_map(dets, cam, MapperConfig(marker_m=0.088))
 
@@ -253,3 +254,44 @@ def test_interrupted_map_leaves_nothing(simulated, tmp_path):
     assert run.finish() == 130, run.text
     assert not out.exists() and "Traceback" not in run.text and "interrupted" in run.text
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_real_photos_of_small_markers_map_and_match_the_printed_board(tmp_path):
+    """OpenCV's ChArUco tutorial photos: 17 markers of ~3 px modules per photo, refused before for being
+    small. They map, most with the refiner's corners, and the map matches the board's printed geometry."""
+    from mapper.calibration.board import BoardConfig
+    from mapper.sim.scoring import map_errors
+
+    photos = DATA / "opencv_aruco_calibration"
+    out = tmp_path / "map.yml"
+    res = subprocess.run([*RAM, "map", str(photos), "--camera", str(photos / "tutorial_camera_charuco.yml"),
+                          "--marker-mm", "20", "--dictionary", "DICT_6X6_250", "--out", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "unrefined (modules under" in res.stderr          # the account says what was used how
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["detections"]["markers"] == 17 and side["detections"]["refined"] >= 5
+    board = {i: c for i, c in BoardConfig(5, 7, 40.0, 20.0, "DICT_6X6_250").markers()}
+    e = map_errors(MarkerMap.load(out), board)
+    assert e["markers"] == 17 and e["rms_mm"] < 1.5 and abs(e["scale_ppm"]) < 5000, (e["rms_mm"], e["scale_ppm"])
+
+
+def test_detect_writes_every_frames_corners(tmp_path):
+    photos = DATA / "opencv_aruco_calibration"
+    out = tmp_path / "det.json"
+    res = subprocess.run([*RAM, "detect", str(photos), "--camera", str(photos / "tutorial_camera_charuco.yml"),
+                          "--dictionary", "DICT_6X6_250", "--out", str(out)], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(out.read_text())
+    assert doc["units"] == "px" and doc["dictionary"] == "DICT_6X6_250" and len(doc["frames"]) == 4
+    assert doc["provenance"]["command"][:2] == ["ram", "detect"]
+    m = doc["frames"][1]["markers"]
+    assert len(m) >= 15
+    for v in m.values():
+        c = np.array(v["corners_px"])
+        assert c.shape == (4, 2) and 0 < v["sigma_px"] <= 0.3 and isinstance(v["refined"], bool)
+        # TL TR BR BL: clockwise on screen (image y down), a positive shoelace area
+        area = 0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
+        assert area > 0
+    assert any(v["refined"] for f in doc["frames"] for v in f["markers"].values())

@@ -42,7 +42,8 @@ from mapper.camera import Camera
 from mapper.camera.rays import LazyRays, RayMap, undistort_pixels
 from mapper.detection import edge_groups, refine_kernel
 
-MIN_MODULE_PX = 4.0          # below this, blur and pixels leave too little border to fit
+MIN_MODULE_PX = 2.5          # below this the stripe has too few pixels (at 2.5-3 px: 0.06 px linear, 0.14 px
+                             # through a webcam, against OpenCV's 0.7-1.2 px)
 HALF_WINDOW_MODULES = 0.5    # pixels this far either side of an edge take part (see the module docstring)
 END_MODULES = 1.15           # outer edges: leave out this much next to the marker's corners
 JUNCTION_MODULES = 0.25      # inner edges: leave out this much next to a change of the black run's depth
@@ -60,13 +61,19 @@ SETTLE_PREDICTED_PX = 0.15   # predicted corners: one pass when it moves them le
 MAX_PASSES = 4
 MAX_MOVE_MODULES = 1.0     # a refinement this far from where it started has latched onto something else
 _SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+DETECTOR_SIGMA_PX = 0.3      # the noise of a detector's (OpenCV's sub-pixel) corners, for markers not refined:
+                             # they are 0.2-0.6 px off on a linear sensor, more through a tone curve
+REASON_SMALL, REASON_BORDER, REASON_FIT = 1, 2, 3
+REASONS = {REASON_SMALL: f"modules under {MIN_MODULE_PX:g} px", REASON_BORDER: "cut by the image border",
+           REASON_FIT: "edges that would not fit one marker (blur, glare, occlusion, a grazing view)"}
 
 
 @dataclass(frozen=True)
 class Refinement:
     """What the refiner measured: corners (n,4,2) px (the input where not refined), ok (n,) bool,
     covariance (n,4,2,2) px^2 of each corner (zero where not refined), bias (n,4) px (the tone bias each
-    side's edges showed towards black), chi2 (n,) per residual of the homography fit, passes (n,) made."""
+    side's edges showed towards black), chi2 (n,) per residual of the homography fit, passes (n,) made,
+    reason (n,) why a marker was not refined (REASONS; 0 where it was), module_px (n,) its smallest module."""
 
     corners: np.ndarray
     ok: np.ndarray
@@ -74,6 +81,8 @@ class Refinement:
     bias: np.ndarray
     chi2: np.ndarray
     passes: np.ndarray
+    reason: np.ndarray
+    module_px: np.ndarray
 
     @property
     def sigma_px(self) -> np.ndarray:
@@ -164,14 +173,14 @@ class EdgeRefiner:
 
     def measure(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *,
                 predicted: bool = False) -> Refinement:
-        """``refine`` with each corner's covariance and each side's tone bias."""
+        """``refine`` with each corner's covariance, each side's tone bias and why a marker was not refined."""
         corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
         n = len(corners)
         m = self.dictionary.modules
-        zero = Refinement(corners, np.zeros(n, bool), np.zeros((n, 4, 2, 2)), np.zeros((n, 4)), np.zeros(n),
-                          np.zeros(n, np.int64))
+        reason = np.zeros(n, np.int64)
         if n == 0:
-            return zero
+            return Refinement(corners, np.zeros(0, bool), np.zeros((0, 4, 2, 2)), np.zeros((0, 4)), np.zeros(0),
+                              np.zeros(0, np.int64), reason, np.zeros(0))
         fx = float(self.camera.K[0, 0])
         H, W = gray.shape[:2]
         cu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx
@@ -183,45 +192,48 @@ class EdgeRefiner:
         sides = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2)
         grow = (HALF_WINDOW_MODULES + WIDE_MODULES + 0.25) * sides.max(axis=1) / m + 3.0  # windows; a start off
         lo, hi = corners.min(axis=1) - grow[:, None], corners.max(axis=1) + grow[:, None]
+        small = ~(mods >= MIN_MODULE_PX)
+        border = ~small & ~((lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] <= W - 1) & (hi[:, 1] <= H - 1))
+        reason[small], reason[border] = REASON_SMALL, REASON_BORDER
+        ok &= ~small & ~border
         boxes = np.zeros((n, 4), np.int64)
-        ok &= mods >= MIN_MODULE_PX
-        ok &= (lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] <= W - 1) & (hi[:, 1] <= H - 1)
         boxes[ok] = np.stack([np.floor(lo[ok, 0]), np.ceil(hi[ok, 0]) + 1, np.floor(lo[ok, 1]),
                               np.ceil(hi[ok, 1]) + 1], axis=1).astype(np.int64)
-        if not ok.any():
-            return zero
-        self.rays.ensure(boxes[ok])
-        bank, which = self._bank(ids)
-        params = np.array([MIN_PIXELS_PER_EDGE, REJECT_SIGMAS, MAX_CHI2, LEVEL_TOLERANCE])
-        first = [] if predicted else [COARSE_PIXELS_PER_EDGE]
-        caps = np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)
-        G = 4 * (m - 1)
-        # a tracked marker's edges look as they did a frame ago: its levels and blur start the fit there
-        last = self.__dict__.setdefault("_last_levels", {})
-        priors = np.full((n, G, 3), np.nan)
-        if predicted:
-            for k, i in enumerate(ids):
-                if int(i) in last:
-                    priors[k] = last[int(i)]
-        bias, chi2, cov, passes = refine_kernel.refine_frame(self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes,
-                                            bank, which, mods, ok, params, self.tone_invariant, caps,
-                                            SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0,
-                                            priors)
-        if predicted:
-            for k, i in enumerate(ids):
-                if ok[k]:
-                    last[int(i)] = priors[k]
         out = corners.copy()
+        bias, chi2, cov = np.zeros((n, 4)), np.zeros(n), np.zeros((n, 4, 2, 2))
+        passes = np.zeros(n, np.int64)
+        tried = ok.copy()
         if ok.any():
-            q = np.einsum("nij,kj->nki", Hs[ok], np.c_[_SQUARE * m, np.ones(4)])
-            cu_new = q[..., :2] / q[..., 2:3] / fx
-            out[ok] = self.camera.project(np.concatenate([cu_new, np.ones(cu_new.shape[:-1] + (1,))], axis=-1))
-            moved = np.linalg.norm(out - corners, axis=2).max(axis=1)
-            far = ok & ~(moved < MAX_MOVE_MODULES * mods)          # more than a module from the detector's corners: not trusted
-            ok &= ~far
-            out[far] = corners[far]
+            self.rays.ensure(boxes[ok])
+            bank, which = self._bank(ids)
+            params = np.array([MIN_PIXELS_PER_EDGE, REJECT_SIGMAS, MAX_CHI2, LEVEL_TOLERANCE])
+            first = [] if predicted else [COARSE_PIXELS_PER_EDGE]
+            caps = np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)
+            # a tracked marker's edges look as they did a frame ago: its levels and blur start the fit there
+            last = self.__dict__.setdefault("_last_levels", {})
+            priors = np.full((n, 4 * (m - 1), 3), np.nan)
+            if predicted:
+                for k, i in enumerate(ids):
+                    if int(i) in last:
+                        priors[k] = last[int(i)]
+            bias, chi2, cov, passes = refine_kernel.refine_frame(
+                self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes, bank, which, mods, ok, params,
+                self.tone_invariant, caps, SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0, priors)
+            if predicted:
+                for k, i in enumerate(ids):
+                    if ok[k]:
+                        last[int(i)] = priors[k]
+            if ok.any():
+                q = np.einsum("nij,kj->nki", Hs[ok], np.c_[_SQUARE * m, np.ones(4)])
+                cu_new = q[..., :2] / q[..., 2:3] / fx
+                out[ok] = self.camera.project(np.concatenate([cu_new, np.ones(cu_new.shape[:-1] + (1,))], axis=-1))
+                moved = np.linalg.norm(out - corners, axis=2).max(axis=1)
+                far = ok & ~(moved < MAX_MOVE_MODULES * mods)   # over a module from the detector's: latched elsewhere
+                ok &= ~far
+                out[far] = corners[far]
+        reason[tried & ~ok] = REASON_FIT
         return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
-                          np.where(ok, chi2, 0.0), passes)
+                          np.where(ok, chi2, 0.0), passes, reason, mods)
 
 
 def module_px(Hs: np.ndarray, m: int) -> np.ndarray:

@@ -13,26 +13,83 @@ import numpy as np
 from ramdesign.dictionaries import MarkerDictionary
 
 from mapper.camera import Camera
-from mapper.detection.corners import EdgeRefiner
+from mapper.detection.corners import DETECTOR_SIGMA_PX, EdgeRefiner
 from mapper.detection.video import VideoSource
 
 
 @dataclass(frozen=True)
 class FrameDetections:
-    """Markers found in one frame: ids (n,), refined corners (n,4,2) px, OpenCV's own corners (n,4,2),
-    and whether the refinement succeeded (n,)."""
+    """Markers found in one frame: ids (n,); corners (n,4,2) px, refined where ``refined`` (n,) else the
+    detector's; corners_cv (n,4,2) OpenCV's own; sigma_px (n,) each refined marker's corner standard
+    deviation (NaN where not refined); reason (n,) why not (``corners.REASONS``, 0 where refined);
+    module_px (n,) each marker's smallest module in the image."""
 
     frame: int
     ids: np.ndarray
     corners: np.ndarray
     corners_cv: np.ndarray
     refined: np.ndarray
+    sigma_px: np.ndarray
+    reason: np.ndarray
+    module_px: np.ndarray
+    foreign: int = 0          # markers of the dictionary detected but left out (not in the design)
 
-    def usable(self, *, refined_only: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """(ids, corners) to map with: refined corners (or OpenCV's, for the baseline)."""
-        if refined_only:
-            return self.ids[self.refined], self.corners[self.refined]
-        return self.ids, self.corners_cv
+    def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ids, corners (n,4,2), sigma_px (n,)) to map with: the refined markers, and with ``unrefined`` the
+        others too, at the detector's noise; ``opencv``: every marker with OpenCV's corners (the baseline)."""
+        if opencv:
+            return self.ids, self.corners_cv, np.full(len(self.ids), DETECTOR_SIGMA_PX)
+        keep = np.ones(len(self.ids), bool) if unrefined else self.refined
+        sigma = np.where(self.refined, self.sigma_px, DETECTOR_SIGMA_PX)
+        return self.ids[keep], self.corners[keep], sigma[keep]
+
+    @staticmethod
+    def of(frame: int, ids, corners, sigma_px: float = 0.05) -> "FrameDetections":
+        """Detections from elsewhere (another detector's corners, a test's), taken as refined with the
+        given noise."""
+        ids = np.asarray(ids, int)
+        c = np.asarray(corners, float).reshape(-1, 4, 2)
+        n = len(ids)
+        return FrameDetections(frame, ids, c, c, np.ones(n, bool), np.full(n, float(sigma_px)), np.zeros(n, int),
+                               np.full(n, np.nan))
+
+    @staticmethod
+    def empty(frame: int) -> "FrameDetections":
+        z = np.zeros((0, 4, 2))
+        return FrameDetections(frame, np.zeros(0, int), z, z, np.zeros(0, bool), np.zeros(0), np.zeros(0, int),
+                               np.zeros(0))
+
+
+def account(dets: list[FrameDetections]) -> dict:
+    """What the detections hold, for the user: markers detected, refined, left unrefined and why (with the
+    module sizes of the small ones), and those left out for not being in the design."""
+    from mapper.detection.corners import REASONS
+
+    n = sum(len(d.ids) for d in dets)
+    refined = sum(int(d.refined.sum()) for d in dets)
+    reasons = np.concatenate([d.reason for d in dets]) if dets else np.zeros(0, int)
+    mods = np.concatenate([d.module_px for d in dets]) if dets else np.zeros(0)
+    out = {"detections": n, "markers": len({int(i) for d in dets for i in d.ids}), "refined": refined,
+           "unrefined": {REASONS[k]: int((reasons == k).sum()) for k in REASONS if (reasons == k).any()},
+           "not_in_design": sum(d.foreign for d in dets)}
+    small = np.isfinite(mods) & (reasons == 1)
+    if small.any():
+        out["unrefined_module_px"] = [float(mods[small].min()), float(mods[small].max())]
+    return out
+
+
+def describe_account(a: dict) -> str:
+    """One line of ``account``."""
+    parts = [f"{a['detections']} detections of {a['markers']} markers, {a['refined']} refined"]
+    for why, k in a["unrefined"].items():
+        extra = ""
+        if why.startswith("modules") and "unrefined_module_px" in a:
+            lo, hi = a["unrefined_module_px"]
+            extra = f": {lo:.1f}-{hi:.1f} px"
+        parts.append(f"{k} unrefined ({why}{extra})")
+    if a["not_in_design"]:
+        parts.append(f"{a['not_in_design']} left out (ids not in the design)")
+    return ", ".join(parts)
 
 
 def make_detector(dictionary: MarkerDictionary):
@@ -47,18 +104,20 @@ def make_detector(dictionary: MarkerDictionary):
 def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None):
     corners, ids, _ = det.detectMarkers(gray)
     if ids is None:
-        z = np.zeros((0, 4, 2))
-        return FrameDetections(k, np.zeros(0, int), z, z, np.zeros(0, bool))
+        return FrameDetections.empty(k)
     ids = ids.ravel().astype(int)
     c = np.array([x.reshape(4, 2) for x in corners], float)
+    foreign = 0
     if valid_ids is not None:
-        keep = np.array([i in valid_ids for i in ids])
+        keep = np.array([i in valid_ids for i in ids], bool)
+        foreign = int((~keep).sum())
         ids, c = ids[keep], c[keep]
     if refiner is not None and len(ids):
-        refined, ok = refiner.refine(gray, ids, c)
-    else:
-        refined, ok = c.copy(), np.zeros(len(ids), bool)
-    return FrameDetections(k, ids, refined, c, ok)
+        r = refiner.measure(gray, ids, c)
+        return FrameDetections(k, ids, r.corners, c, r.ok, r.sigma_px, r.reason, r.module_px, foreign)
+    n = len(ids)
+    return FrameDetections(k, ids, c.copy(), c, np.zeros(n, bool), np.full(n, np.nan), np.zeros(n, int),
+                           np.full(n, np.nan), foreign)
 
 
 def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,

@@ -34,7 +34,9 @@ def _exp_batch(w: np.ndarray) -> np.ndarray:
 @dataclass
 class Problem:
     """Observations: obs_f (O,), obs_m (O,) indices; uv (O,4,2) observed corners, px; X (4,3) marker corners
-    in the marker frame (m). State: R_m (M,3,3), t_m (M,3), R_f (F,3,3), t_f (F,3), K (3,3), dist (14,)."""
+    in the marker frame (m); weight (O,) each observation's relative weight (1/sigma^2, about 1 for a
+    typical refined marker: Huber thresholds apply to residuals scaled by its square root). State: R_m
+    (M,3,3), t_m (M,3), R_f (F,3,3), t_f (F,3), K (3,3), dist (14,)."""
 
     obs_f: np.ndarray
     obs_m: np.ndarray
@@ -49,10 +51,17 @@ class Problem:
     root: int = 0
     refine_intrinsics: bool = False
     active: np.ndarray = field(default=None)   # (O,) bool: observations in use
+    weight: np.ndarray = field(default=None)   # (O,) relative weights (None: all 1)
 
     def __post_init__(self):
         if self.active is None:
             self.active = np.ones(len(self.obs_f), bool)
+        if self.weight is None:
+            self.weight = np.ones(len(self.obs_f))
+
+    def scaled_residuals(self, r: np.ndarray) -> np.ndarray:
+        """(O,4) corner residual norms, each scaled by sqrt(weight): in units of a typical refined corner."""
+        return np.linalg.norm(r, axis=-1) * np.sqrt(self.weight)[:, None]
 
 
 def corner_residuals(P: Problem, *, jacobians: bool = True):
@@ -111,12 +120,13 @@ def apply_step(P: Problem, d_frames: np.ndarray, d_markers: np.ndarray, d_intr: 
     return Problem(P.obs_f, P.obs_m, P.uv, P.X,
                    np.einsum("mij,mjk->mik", _exp_batch(d_markers[:, :3]), P.R_m), P.t_m + d_markers[:, 3:],
                    np.einsum("fij,fjk->fik", _exp_batch(d_frames[:, :3]), P.R_f), P.t_f + d_frames[:, 3:],
-                   K, dist, P.root, P.refine_intrinsics, P.active)
+                   K, dist, P.root, P.refine_intrinsics, P.active, P.weight)
 
 
-def huber_weights(r: np.ndarray, delta: float) -> np.ndarray:
-    """(O,4) IRLS weights of the per-corner residual norms (``robust.huber_weight``)."""
-    return robust.huber_weights(np.linalg.norm(r, axis=-1), delta)
+def huber_weights(P: Problem, r: np.ndarray, delta: float) -> np.ndarray:
+    """(O,4) IRLS weights: each observation's own weight times Huber's (``robust.huber_weight``) on the
+    scaled per-corner residual norms."""
+    return P.weight[:, None] * robust.huber_weights(P.scaled_residuals(r), delta)
 
 
 @dataclass
@@ -195,7 +205,7 @@ def solve(P: Problem, *, delta_px: float = 1.0, iterations: int = 50, tol: float
     """
     lam = 1e-4
     r = corner_residuals(P, jacobians=False)
-    w = huber_weights(r, delta_px)
+    w = huber_weights(P, r, delta_px)
     history = []
     for it in range(iterations):
         ne = normal_equations(P, w, lam)

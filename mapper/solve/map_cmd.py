@@ -17,7 +17,7 @@ from ramdesign.provenance import provenance
 from ramdesign.transforms import invert_T, r_from_R, rigid_fit
 
 from mapper.camera import Camera
-from mapper.detection.detect import detect_all
+from mapper.detection.detect import account, describe_account, detect_all
 from mapper.detection.video import open_video
 from mapper.solve.mapping import MapperConfig, MapResult, build_map
 
@@ -38,7 +38,8 @@ def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
 
 def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, dictionary: str, *, out: Path,
             design: Path | None = None, refine_intrinsics: bool = False, report: Path | None = None,
-            force: bool = False, quiet: bool = False, verbose: bool = False, workers: int | None = None) -> dict:
+            force: bool = False, quiet: bool = False, verbose: bool = False, workers: int | None = None,
+            refine: bool = True) -> dict:
     """See ``ram map --help``."""
     # --- everything that can be wrong with the input is found before any work ---------------------------
     d = resolve_dictionary(dictionary)
@@ -65,9 +66,12 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         check_output_dir(Path(report), force=force, flag="--report ")
     valid = set(design_map.ids) if design_map is not None else None
 
-    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet)
+    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, refine=refine)
     if len(dets) == 0:
         raise UserError(f"{input_spec}: no frame could be read")
+    detected = account(dets)
+    if not quiet:
+        print(describe_account(detected), file=sys.stderr, flush=True)
     if verbose:
         print(f"bundle adjustment of {sum(len(x.ids) for x in dets)} marker detections ...", file=sys.stderr,
               flush=True)
@@ -93,6 +97,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     if design_map is not None:
         devs = deviations(mm, design_map)
     summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map, refine_intrinsics)
+    summary["detections"] = detected
     with staged_files([out, sidecar] + ([cam_out] if refine_intrinsics else [])) as tmps:
         tmps[0].write_text(mm.to_yaml())
         tmps[1].write_text(json.dumps(summary, indent=2) + "\n")

@@ -16,6 +16,7 @@ from ramdesign.transforms import skew, transform_points
 
 from mapper.solve import bundle
 from mapper.camera import Camera
+from mapper.detection.corners import DETECTOR_SIGMA_PX
 from mapper.detection.detect import FrameDetections
 from mapper.solve.pose_graph import build_initial_map, frame_pose, ippe_views
 
@@ -27,7 +28,9 @@ Covariance = Literal["views", "cluster", "model"]
 class MapperConfig:
     marker_m: float
     refine_intrinsics: bool = False
-    use_refined_corners: bool = True     # False: OpenCV's sub-pixel corners (the baseline)
+    use_refined_corners: bool = True     # False: OpenCV's sub-pixel corners for every marker (the baseline)
+    use_unrefined: bool = True           # markers the refiner left out take part with the detector's corners,
+                                         # weighted by the detector's noise (corners.DETECTOR_SIGMA_PX)
     dedupe_px: float = 1.0               # skip a frame whose markers moved less than this since the last kept
     outlier_sigmas: float = 6.0
     min_outlier_px: float = 0.25
@@ -74,19 +77,20 @@ class MapResult:
 
 
 def select_frames(dets: list[FrameDetections], cfg: MapperConfig):
-    """Frames with at least two usable markers, near-duplicates (a static camera) skipped."""
+    """(frame, ids, corners, sigma_px) of the frames with at least two usable markers, near-duplicates (a
+    static camera) skipped."""
     kept = []
     last = None
     for d in dets:
-        ids, c = d.usable(refined_only=cfg.use_refined_corners)
+        ids, c, s = d.usable(unrefined=cfg.use_unrefined, opencv=not cfg.use_refined_corners)
         if len(ids) < 2:
             continue
         if last is not None and set(ids.tolist()) == set(last[0].tolist()):
-            a = {int(i): x for i, x in zip(*last)}
+            a = {int(i): x for i, x in zip(last[0], last[1])}
             move = max(np.max(np.linalg.norm(x - a[int(i)], axis=1)) for i, x in zip(ids, c))
             if move < cfg.dedupe_px:
                 continue
-        kept.append((d.frame, ids, c))
+        kept.append((d.frame, ids, c, s))
         last = (ids, c)
     return kept
 
@@ -98,7 +102,7 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         raise UserError("no frame shows two markers: record the target so that at least two markers are seen "
                         "together in many frames")
     views = []
-    for f, ids, c in frames:
+    for f, ids, c, _ in frames:
         views += ippe_views(camera, f, ids, c, cfg.marker_m)
     marker_ids = sorted({v.marker for v in views})
     root, poses, edges = build_initial_map(views, marker_ids, camera, cfg.marker_m)
@@ -106,8 +110,8 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
 
     # frame poses; the problem's arrays
     m_index = {m: i for i, m in enumerate(marker_ids)}
-    R_f, t_f, obs_f, obs_m, uv, used = [], [], [], [], [], []
-    for f, ids, c in frames:
+    R_f, t_f, obs_f, obs_m, uv, sig, used = [], [], [], [], [], [], []
+    for f, ids, c, s in frames:
         T = frame_pose(camera, ids, c, poses, cfg.marker_m)
         if T is None:
             continue
@@ -115,15 +119,17 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         used.append(f)
         R_f.append(T[:3, :3])
         t_f.append(T[:3, 3])
-        for mid, cc in zip(ids, c):
+        for mid, cc, ss in zip(ids, c, s):
             if int(mid) in m_index:
                 obs_f.append(k)
                 obs_m.append(m_index[int(mid)])
                 uv.append(cc)
+                sig.append(ss)
+    weight = observation_weights(np.array(sig, float))
     P = bundle.Problem(np.array(obs_f), np.array(obs_m), np.array(uv, float), marker_corners_local(cfg.marker_m),
                        np.array([poses[m][:3, :3] for m in marker_ids]), np.array([poses[m][:3, 3] for m in marker_ids]),
                        np.array(R_f), np.array(t_f), camera.K.copy(), camera.dist14.copy(), root=m_index[root],
-                       refine_intrinsics=cfg.refine_intrinsics)
+                       refine_intrinsics=cfg.refine_intrinsics, weight=weight)
     # coarse robust solve from the initial graph, then tighter rounds with outlier rejection
     P, info = bundle.solve(P, delta_px=2.0, iterations=40, progress=progress)
     total_it = info["iterations"]
@@ -132,7 +138,7 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
     rejected = []
     for _ in range(3):
         r = bundle.corner_residuals(P, jacobians=False)
-        norms = np.linalg.norm(r, axis=-1)                               # (O,4)
+        norms = P.scaled_residuals(r)                                    # (O,4), typical-corner units
         act = norms[P.active]
         sigma = 1.4826 * np.median(act) / 1.1774 if act.size else 1.0   # Rayleigh median -> per-axis sigma
         obs_rms = np.sqrt(np.mean(norms ** 2, axis=1))
@@ -145,14 +151,14 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         if not bad.any():
             break
     r = bundle.corner_residuals(P, jacobians=False)
-    norms = np.linalg.norm(r, axis=-1)
+    norms = np.linalg.norm(r, axis=-1)                                   # px
     obs_rms = np.sqrt(np.mean(norms ** 2, axis=1))
     for o in np.flatnonzero(~P.active):
         rejected.append((used[P.obs_f[o]], marker_ids[P.obs_m[o]], float(obs_rms[o])))
     t_ba = time.perf_counter()
 
     # outliers are gone: the inliers' plain residuals give the noise level (Huber weights would hide some)
-    w = np.ones(norms.shape)
+    w = np.repeat(P.weight[:, None], 4, axis=1)
     cov_g, sigma2 = bundle.marker_covariance(P, w)
     if cfg.covariance == "cluster":
         # contiguous stretches of the video as clusters: neighbouring frames share their view's corner biases
@@ -193,6 +199,15 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
                      corner_cov, float(np.sqrt(sigma2 / 2.0)), total_it, norms[P.active].ravel(), cov,
                      {"init_s": t_init - t0, "bundle_s": t_ba - t_init, "covariance_s": time.perf_counter() - t_ba},
                      fposes)
+
+
+def observation_weights(sigma_px: np.ndarray) -> np.ndarray:
+    """(O,) relative weights 1/sigma^2 of observations with corner standard deviations ``sigma_px``, 1 at
+    the median of the refined ones; floors keep a marker with an optimistic sigma from ruling the map."""
+    s = np.maximum(np.where(np.isfinite(sigma_px), sigma_px, DETECTOR_SIGMA_PX), 0.01)
+    refined = s < DETECTOR_SIGMA_PX
+    ref = float(np.median(s[refined])) if refined.any() else float(np.median(s))
+    return (ref / s) ** 2
 
 
 def _view_correlation_scale(P: bundle.Problem, bin_deg: float) -> np.ndarray:

@@ -19,11 +19,15 @@ AMBIGUITY_RATIO = 3.0      # IPPE: the second solution must reproject this much 
 
 @dataclass(frozen=True)
 class MarkerView:
+    """One marker in one frame: IPPE's better pose T_cam_marker (and ``T_alt``, the other, when IPPE found
+    two), its reprojection error, and whether the two are too close to tell apart."""
+
     frame: int
     marker: int
     T_cam_marker: np.ndarray
     err_px: float
     ambiguous: bool
+    T_alt: np.ndarray | None = None
 
 
 def ippe_views(camera: Camera, frame: int, ids: np.ndarray, corners: np.ndarray, marker_m: float) -> list[MarkerView]:
@@ -42,7 +46,8 @@ def ippe_views(camera: Camera, frame: int, ids: np.ndarray, corners: np.ndarray,
         best = order[0]
         ambiguous = n > 1 and errs[order[1]] < AMBIGUITY_RATIO * max(errs[best], 0.05)
         T = T_from_rt(np.r_[np.ravel(rvecs[best]), np.ravel(tvecs[best])])
-        out.append(MarkerView(frame, int(mid), T, float(errs[best]), bool(ambiguous)))
+        alt = T_from_rt(np.r_[np.ravel(rvecs[order[1]]), np.ravel(tvecs[order[1]])]) if n > 1 else None
+        out.append(MarkerView(frame, int(mid), T, float(errs[best]), bool(ambiguous), alt))
     return out
 
 
@@ -68,6 +73,7 @@ def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Ca
                 if key not in best or cost < best[key][0]:
                     best[key] = (cost, invert_T(va.T_cam_marker) @ vb.T_cam_marker)   # T_a_b
     n = len(marker_ids)
+    _add_consensus_edges(views, best)
     if not best:
         raise UserError("no frame shows two markers clearly enough to relate them: record a video in which "
                         "at least two markers are seen together, at several angles")
@@ -104,6 +110,49 @@ def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Ca
                 stack.append(j)
     poses = _average(poses, best, idx, root_index=idx[root])
     return root, {marker_ids[i]: T for i, T in poses.items()}, best
+
+
+def _add_consensus_edges(views: list[MarkerView], best: dict, *, rot_deg: float = 5.0,
+                         rel_dist: float = 0.05) -> None:
+    """Edges for the pairs that no unambiguous view relates: small or distant markers are ambiguous to IPPE
+    (two poses fit their corners), so each frame offers up to 2 x 2 relative poses for a pair; the true one
+    is the same in every frame, the wrong ones wander. Per pair, the candidate that the most frames agree
+    with (within ``rot_deg`` and ``rel_dist`` of its distance) is taken, its cost raised so unambiguous
+    edges still win where they exist."""
+    by_frame: dict[int, list[MarkerView]] = {}
+    for v in views:
+        by_frame.setdefault(v.frame, []).append(v)
+    cands: dict[tuple[int, int], list[tuple[int, float, np.ndarray]]] = {}
+    for f, vs in by_frame.items():
+        for a in range(len(vs)):
+            for b in range(a + 1, len(vs)):
+                va, vb = sorted((vs[a], vs[b]), key=lambda v: v.marker)
+                key = (va.marker, vb.marker)
+                if key in best or not (va.ambiguous or vb.ambiguous):
+                    continue
+                poses_a = [va.T_cam_marker] + ([va.T_alt] if va.ambiguous and va.T_alt is not None else [])
+                poses_b = [vb.T_cam_marker] + ([vb.T_alt] if vb.ambiguous and vb.T_alt is not None else [])
+                for Ta in poses_a:
+                    for Tb in poses_b:
+                        cands.setdefault(key, []).append((f, va.err_px + vb.err_px, invert_T(Ta) @ Tb))
+    for key, cs in cands.items():
+        if len({f for f, _, _ in cs}) < 2:
+            continue                                   # one frame cannot say which candidate is right
+        support = []
+        for f0, e0, T0 in cs:
+            agree = {f for f, _, T in cs if f != f0 and _close(T0, T, rot_deg, rel_dist)}
+            support.append((len(agree), -e0))
+        k = max(range(len(cs)), key=lambda i: support[i])
+        if support[k][0] >= 1:
+            best[key] = (10.0 * (cs[k][1] + 1.0) / support[k][0], cs[k][2])
+
+
+def _close(A: np.ndarray, B: np.ndarray, rot_deg: float, rel_dist: float) -> bool:
+    from ramdesign.transforms import r_from_R
+
+    angle = np.degrees(np.linalg.norm(r_from_R(A[:3, :3].T @ B[:3, :3])))
+    d = np.linalg.norm(A[:3, 3] - B[:3, 3])
+    return angle < rot_deg and d < rel_dist * max(np.linalg.norm(A[:3, 3]), 1e-9)
 
 
 def _average(poses: dict[int, np.ndarray], best, idx, *, root_index: int, sweeps: int = 20) -> dict[int, np.ndarray]:

@@ -1,0 +1,61 @@
+"""``ram detect``: every frame's detected and refined marker corners as JSON, for other tools (TagSLAM,
+COLMAP, a user's own solver) to use our corners.
+
+Format::
+
+    {"units": "px", "dictionary": "ARUCO_MIP_36h12", "camera": "camera.yml", "provenance": {...},
+     "frames": [{"frame": 0, "markers": {"3": {"corners_px": [[x, y] x 4], "refined": true,
+                                              "sigma_px": 0.02}}}]}
+
+Corners in the pixel convention of docs/conventions.md (OpenCV's: integer coordinates at pixel centres),
+order TL TR BR BL. ``sigma_px`` is the corner standard deviation per axis: the refiner's estimate for a
+refined marker, the detector's typical error (``corners.DETECTOR_SIGMA_PX``) for the others.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ramdesign.atomic import check_output_file, staged_file
+from ramdesign.dictionaries import resolve_dictionary
+from ramdesign.provenance import provenance
+
+from mapper.camera import Camera
+from mapper.detection.corners import DETECTOR_SIGMA_PX
+from mapper.detection.detect import account, describe_account, detect_all
+from mapper.detection.video import open_video
+
+
+def detections_json(dets, dictionary_name: str, camera_path: Path) -> dict:
+    frames = []
+    for d in dets:
+        markers = {}
+        for i, mid in enumerate(d.ids):
+            s = float(d.sigma_px[i]) if d.refined[i] and np.isfinite(d.sigma_px[i]) else DETECTOR_SIGMA_PX
+            markers[str(int(mid))] = {"corners_px": np.round(d.corners[i], 5).tolist(), "refined": bool(d.refined[i]),
+                                      "sigma_px": round(s, 5)}
+        frames.append({"frame": int(d.frame), "markers": markers})
+    return {"units": "px", "dictionary": dictionary_name, "camera": str(camera_path), "provenance": provenance(),
+            "detections": account(dets), "frames": frames}
+
+
+def run_detect(input_spec: str, camera_path: Path, dictionary: str, out: Path, *, refine: bool = True,
+               force: bool = False, quiet: bool = False, workers: int | None = None) -> dict:
+    """See ``ram detect --help``."""
+    d = resolve_dictionary(dictionary)
+    camera = Camera.load(camera_path)
+    source = open_video(input_spec)
+    camera.check_image_size(source.size, camera_file=camera_path)
+    out = Path(out)
+    check_output_file(out, force=force)
+    dets = detect_all(source, camera, d, workers=workers, refine=refine, progress=not quiet)
+    doc = detections_json(dets, d.file_name, camera_path)
+    with staged_file(out) as tmp:
+        tmp.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
+    if not quiet:
+        print(f"wrote {out}: {len(dets)} frames; {describe_account(doc['detections'])}", file=sys.stderr)
+    return doc
