@@ -97,7 +97,11 @@ def register(sub) -> None:
     p.add_argument("--marker-mm", type=float, help="printed marker side in mm, border included (default: from --design)")
     p.add_argument("--dictionary", default="ARUCO_MIP_36h12")
     p.add_argument("--design", type=Path, help="design.yml: express the map in the RAM frame, report deviations")
-    p.add_argument("--refine-intrinsics", action="store_true", help="also refine the camera; writes OUT_camera.yml")
+    p.add_argument("--intrinsics", default="auto", choices=["auto", "fixed", "refine"],
+                   help="refine the camera's intrinsics too: auto (default) when frames held back from the fit "
+                        "reproject better with them refined, then OUT_camera.yml is written; fixed; refine")
+    p.add_argument("--refine-intrinsics", action="store_const", dest="intrinsics", const="refine",
+                   help="the same as --intrinsics refine")
     p.add_argument("--no-refine", action="store_true",
                    help="OpenCV's corners for every marker instead of the edge refinement (a baseline; much less "
                         "accurate)")
@@ -181,7 +185,7 @@ def run_map(args) -> int:
     from mapper.solve.map_cmd import run_map as work
 
     work(args.input, args.camera, args.marker_mm, args.dictionary, out=args.out, design=args.design,
-         refine_intrinsics=args.refine_intrinsics, report=args.report, force=args.force, quiet=args.quiet,
+         intrinsics=args.intrinsics, report=args.report, force=args.force, quiet=args.quiet,
          verbose=args.verbose, workers=args.workers, refine=not args.no_refine)
     return 0
 

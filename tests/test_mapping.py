@@ -53,9 +53,10 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
                           "--design", str(simulated / "design.yml"), "--report", str(tmp_path / "report"),
                           "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
-    # not on a terminal: no progress bar, no solver chatter; what was detected, and what was written
+    # not on a terminal: no progress bar, no solver chatter; what was detected, the intrinsics, what was written
     lines = res.stderr.splitlines()
-    assert len(lines) == 2 and "refined" in lines[0] and lines[1].startswith("wrote "), res.stderr
+    assert len(lines) == 3 and "refined" in lines[0] and lines[1].startswith("intrinsics ") \
+        and lines[2].startswith("wrote "), res.stderr
     mm = MarkerMap.load(out)
     truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
     assert mm.ids == sorted(truth)
@@ -295,3 +296,39 @@ def test_detect_writes_every_frames_corners(tmp_path):
         area = 0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
         assert area > 0
     assert any(v["refined"] for f in doc["frames"] for v in f["markers"].values())
+
+
+def test_intrinsics_are_refined_when_held_out_frames_confirm_it(simulated, tmp_path):
+    """--intrinsics auto (the default): a camera file 1 % off in focal length is refined, and the map is
+    right; the true camera is kept as calibrated."""
+    sim = simulated / "sim"
+    cam = Camera.load(sim / "camera.yml")
+    K = cam.K.copy()
+    K[0, 0] *= 1.01
+    K[1, 1] *= 1.01
+    Camera(cam.width, cam.height, K, cam.dist).save(tmp_path / "off.yml")
+    truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
+    for camfile, expect in ((tmp_path / "off.yml", True), (sim / "camera.yml", False)):
+        out = tmp_path / f"map_{expect}.yml"
+        res = _run_map(sim / "video.avi", "--camera", camfile, "--marker-mm", 88, "--out", out)
+        assert res.returncode == 0, res.stderr
+        side = json.loads(out.with_suffix(".json").read_text())
+        assert side["intrinsics"]["refined"] is expect, side["intrinsics"]
+        assert out.with_name(out.stem + "_camera.yml").exists() is expect
+        rms_mm, scale_ppm, _ = _align_rms_mm(MarkerMap.load(out), truth)
+        assert rms_mm < 0.03 and abs(scale_ppm) < 150, (camfile, rms_mm, scale_ppm)
+    refined = Camera.load(tmp_path / "map_True_camera.yml")
+    assert abs(refined.K[0, 0] / cam.K[0, 0] - 1) < 0.002
+
+
+def test_a_nearly_planar_scene_keeps_the_calibration():
+    """TagSLAM's five tags in a line say nothing about the focal length: auto keeps the camera."""
+    d = json.loads((DATA / "tagslam_test_16" / "decoded_test_16.json").read_text())
+    K = np.array([[1506.9, 0, 641.176], [0, 1506.28, 524.495], [0, 0, 1]])
+    cam = Camera(1280, 1024, K, np.array([-0.233024, 0.217972, 0.000104351, -9.65731e-05, -0.0913426]))
+    dets = [FrameDetections.of(k, [t["id"] for t in fr["tags"]],
+                               [np.array(t["corners"])[[3, 2, 1, 0]] for t in fr["tags"]])
+            for k, fr in enumerate(d["detections"])]
+    res = build_map(dets, cam, MapperConfig(marker_m=0.16, dedupe_px=0.0))
+    assert res.intrinsics.mode == "auto" and not res.intrinsics.refine and res.intrinsics.frames_test > 50
+    np.testing.assert_array_equal(res.camera.K, cam.K)

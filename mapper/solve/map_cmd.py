@@ -37,7 +37,7 @@ def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
 
 
 def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, dictionary: str, *, out: Path,
-            design: Path | None = None, refine_intrinsics: bool = False, report: Path | None = None,
+            design: Path | None = None, intrinsics: str = "auto", report: Path | None = None,
             force: bool = False, quiet: bool = False, verbose: bool = False, workers: int | None = None,
             refine: bool = True) -> dict:
     """See ``ram map --help``."""
@@ -60,7 +60,9 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     check_output_file(out, force=force)
     sidecar = out.with_suffix(".json")
     cam_out = out.with_name(out.stem + "_camera.yml")
-    for extra in [sidecar] + ([cam_out] if refine_intrinsics else []):
+    cfg = MapperConfig(marker_m=marker_mm / 1000.0, intrinsics=intrinsics)
+    # with "auto" the camera file is written only if the held-out frames choose to refine: check it anyway
+    for extra in [sidecar] + ([cam_out] if intrinsics != "fixed" else []):
         check_output_file(extra, force=force, flag="")
     if report is not None:
         check_output_dir(Path(report), force=force, flag="--report ")
@@ -80,7 +82,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         if verbose:
             print(f"  iteration {it + 1}: cost {cost:.6g}", file=sys.stderr, flush=True)
 
-    res = build_map(dets, camera, MapperConfig(marker_m=marker_mm / 1000.0, refine_intrinsics=refine_intrinsics),
+    res = build_map(dets, camera, cfg,
                     progress=step)
     mm = res.marker_map(d.file_name, marker_mm / 1000.0)
     T_out_map = np.eye(4)
@@ -96,12 +98,14 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     mm = MarkerMap(mm.dictionary, {i: c @ T_out_map[:3, :3].T + T_out_map[:3, 3] for i, c in mm.corners_m.items()})
     if design_map is not None:
         devs = deviations(mm, design_map)
-    summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map, refine_intrinsics)
+    refined = res.intrinsics.refine
+    summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map, refined)
     summary["detections"] = detected
-    with staged_files([out, sidecar] + ([cam_out] if refine_intrinsics else [])) as tmps:
+    summary["intrinsics"] = res.intrinsics.to_json() | ({"camera_file": str(cam_out)} if refined else {})
+    with staged_files([out, sidecar] + ([cam_out] if refined else [])) as tmps:
         tmps[0].write_text(mm.to_yaml())
         tmps[1].write_text(json.dumps(summary, indent=2) + "\n")
-        if refine_intrinsics:
+        if refined:
             res.camera.save(tmps[2])
         if report is not None:
             from mapper.solve import report as rep
@@ -112,6 +116,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                     "residuals": rep.residual_figure(res.residuals_px, res.marker_rms_px),
                     "covisibility": rep.covisibility_figure(sorted(res.poses), res.covisible)})
     if not quiet:
+        print(res.intrinsics.describe() + (f"; wrote {cam_out}" if refined else ""), file=sys.stderr)
         worst = max(res.marker_rms_px.values())
         print(f"wrote {out}: {len(mm.ids)} markers from {len(res.frames_used)} of {res.frames_read} frames, "
               f"residual {res.sigma_px:.4f} px per axis (worst marker {worst:.4f} px RMS), "

@@ -1,5 +1,6 @@
-"""From detections to a marker map: frame selection, initial pose graph, bundle adjustment with outlier
-rejection, and honest corner uncertainties. The command-line side is ``map_cmd.py``."""
+"""From detections to a marker map: frame selection, the initial pose graph, the decision on the camera's
+intrinsics (``intrinsics.py``), the weighted bundle adjustment with outlier rejection, and the corners'
+uncertainty (``uncertainty.py``). The command-line side is ``map_cmd.py``."""
 
 from __future__ import annotations
 
@@ -12,33 +13,37 @@ import numpy as np
 from ramdesign.errors import UserError
 from ramdesign.geometry import marker_corners_local
 from ramdesign.markermap import MarkerMap
-from ramdesign.transforms import skew, transform_points
+from ramdesign.transforms import transform_points
 
-from mapper.solve import bundle
 from mapper.camera import Camera
 from mapper.detection.corners import DETECTOR_SIGMA_PX
 from mapper.detection.detect import FrameDetections
+from mapper.solve import bundle, uncertainty
+from mapper.solve.intrinsics import HELD_OUT_GAIN, MIN_FRAMES, IntrinsicsDecision, held_out_rms_px, split_blocks
 from mapper.solve.pose_graph import build_initial_map, frame_pose, ippe_views
 
 
 Covariance = Literal["views", "cluster", "model"]
+Intrinsics = Literal["auto", "fixed", "refine"]
 
 
 @dataclass(frozen=True)
 class MapperConfig:
     marker_m: float
-    refine_intrinsics: bool = False
+    intrinsics: Intrinsics = "auto"      # refine the camera: "auto" when held-out frames confirm it (intrinsics.py)
     use_refined_corners: bool = True     # False: OpenCV's sub-pixel corners for every marker (the baseline)
     use_unrefined: bool = True           # markers the refiner left out take part with the detector's corners,
                                          # weighted by the detector's noise (corners.DETECTOR_SIGMA_PX)
     dedupe_px: float = 1.0               # skip a frame whose markers moved less than this since the last kept
     outlier_sigmas: float = 6.0
     min_outlier_px: float = 0.25
-    covariance: Covariance = "views"     # "views", "cluster" (sandwich) or "model" (inverse Hessian)
+    covariance: Covariance = "model"     # "model" (inverse Hessian, weighted), "views" or "cluster" (sandwich)
     clusters: int = 20
     view_bin_deg: float = 20.0
 
     def __post_init__(self):
+        if self.intrinsics not in get_args(Intrinsics):
+            raise ValueError(f"intrinsics must be one of {', '.join(get_args(Intrinsics))}, got {self.intrinsics!r}")
         if self.covariance not in get_args(Covariance):
             raise ValueError(f"covariance must be one of {', '.join(get_args(Covariance))}, got {self.covariance!r}")
         if not (self.marker_m > 0):
@@ -65,6 +70,7 @@ class MapResult:
     covisible: dict[tuple[int, int], int] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
     frame_poses: dict[int, np.ndarray] = field(default_factory=dict)
+    intrinsics: IntrinsicsDecision | None = None
 
     def marker_map(self, dictionary_name: str, marker_m: float) -> MarkerMap:
         local = marker_corners_local(marker_m)
@@ -108,7 +114,50 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
     root, poses, edges = build_initial_map(views, marker_ids, camera, cfg.marker_m)
     t_init = time.perf_counter()
 
-    # frame poses; the problem's arrays
+    decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg)
+    t_decide = time.perf_counter()
+    P, used = _problem(frames, camera, poses, marker_ids, root, cfg, decision.refine)
+    P, total_it = _robust_solve(P, cfg, progress)
+    r = bundle.corner_residuals(P, jacobians=False)
+    norms = np.linalg.norm(r, axis=-1)                                   # px
+    obs_rms = np.sqrt(np.mean(norms ** 2, axis=1))
+    rejected = [(used[P.obs_f[o]], marker_ids[P.obs_m[o]], float(obs_rms[o])) for o in np.flatnonzero(~P.active)]
+    t_ba = time.perf_counter()
+
+    cov_g, sigma2 = uncertainty.global_covariance(P, cfg.covariance, clusters=cfg.clusters,
+                                                  view_bin_deg=cfg.view_bin_deg)
+    corner_cov = uncertainty.corner_covariances(P, cov_g, cfg.marker_m, marker_ids)
+    out_poses = {m: _T(P.R_m[i], P.t_m[i]) for i, m in enumerate(marker_ids)}
+    cam_out = Camera(camera.width, camera.height, P.K, _dist_back(camera, P.dist)) if decision.refine else camera
+    mrms, mobs = {}, {}
+    for i, m in enumerate(marker_ids):
+        sel = P.active & (P.obs_m == i)
+        mobs[m] = int(sel.sum())
+        mrms[m] = float(np.sqrt(np.mean(norms[sel] ** 2))) if sel.any() else float("nan")
+    cov = {}
+    for f in range(len(used)):
+        ms = sorted(marker_ids[j] for j in P.obs_m[(P.obs_f == f) & P.active])
+        for a in range(len(ms)):
+            for b in range(a + 1, len(ms)):
+                cov[(ms[a], ms[b])] = cov.get((ms[a], ms[b]), 0) + 1
+    fposes = {f: _T(P.R_f[k], P.t_f[k]) for k, f in enumerate(used)}
+    timings = {"init_s": t_init - t0, "intrinsics_test_s": t_decide - t_init, "bundle_s": t_ba - t_decide,
+               "covariance_s": time.perf_counter() - t_ba}
+    return MapResult(out_poses, root, cam_out, used, len(dets), int(P.active.sum()), rejected, mrms, mobs,
+                     corner_cov, float(np.sqrt(sigma2 / 2.0)), total_it, norms[P.active].ravel(), cov, timings,
+                     fposes, decision)
+
+
+def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def _problem(frames, camera: Camera, poses: dict[int, np.ndarray], marker_ids: list[int], root: int,
+             cfg: MapperConfig, refine_intrinsics: bool) -> tuple[bundle.Problem, list[int]]:
+    """The bundle adjustment over ``frames`` (frame, ids, corners, sigma_px) from the initial marker poses,
+    each frame posed from them; returns it and the frames it holds."""
     m_index = {m: i for i, m in enumerate(marker_ids)}
     R_f, t_f, obs_f, obs_m, uv, sig, used = [], [], [], [], [], [], []
     for f, ids, c, s in frames:
@@ -125,17 +174,21 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
                 obs_m.append(m_index[int(mid)])
                 uv.append(cc)
                 sig.append(ss)
-    weight = observation_weights(np.array(sig, float))
-    P = bundle.Problem(np.array(obs_f), np.array(obs_m), np.array(uv, float), marker_corners_local(cfg.marker_m),
-                       np.array([poses[m][:3, :3] for m in marker_ids]), np.array([poses[m][:3, 3] for m in marker_ids]),
-                       np.array(R_f), np.array(t_f), camera.K.copy(), camera.dist14.copy(), root=m_index[root],
-                       refine_intrinsics=cfg.refine_intrinsics, weight=weight)
-    # coarse robust solve from the initial graph, then tighter rounds with outlier rejection
+    P = bundle.Problem(np.array(obs_f, int), np.array(obs_m, int), np.array(uv, float).reshape(-1, 4, 2),
+                       marker_corners_local(cfg.marker_m), np.array([poses[m][:3, :3] for m in marker_ids]),
+                       np.array([poses[m][:3, 3] for m in marker_ids]), np.array(R_f).reshape(-1, 3, 3),
+                       np.array(t_f).reshape(-1, 3), camera.K.copy(), camera.dist14.copy(), root=m_index[root],
+                       refine_intrinsics=refine_intrinsics, weight=observation_weights(np.array(sig, float)))
+    return P, used
+
+
+def _robust_solve(P: bundle.Problem, cfg: MapperConfig, progress=None) -> tuple[bundle.Problem, int]:
+    """A coarse robust solve from the initial graph, then tighter rounds with outlier rejection; returns the
+    problem and the iterations taken."""
     P, info = bundle.solve(P, delta_px=2.0, iterations=40, progress=progress)
     total_it = info["iterations"]
     P, info = bundle.solve(P, delta_px=0.5, iterations=40, progress=progress)
     total_it += info["iterations"]
-    rejected = []
     for _ in range(3):
         r = bundle.corner_residuals(P, jacobians=False)
         norms = P.scaled_residuals(r)                                    # (O,4), typical-corner units
@@ -150,55 +203,32 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         total_it += info["iterations"]
         if not bad.any():
             break
-    r = bundle.corner_residuals(P, jacobians=False)
-    norms = np.linalg.norm(r, axis=-1)                                   # px
-    obs_rms = np.sqrt(np.mean(norms ** 2, axis=1))
-    for o in np.flatnonzero(~P.active):
-        rejected.append((used[P.obs_f[o]], marker_ids[P.obs_m[o]], float(obs_rms[o])))
-    t_ba = time.perf_counter()
+    return P, total_it
 
-    # outliers are gone: the inliers' plain residuals give the noise level (Huber weights would hide some)
-    w = np.repeat(P.weight[:, None], 4, axis=1)
-    cov_g, sigma2 = bundle.marker_covariance(P, w)
-    if cfg.covariance == "cluster":
-        # contiguous stretches of the video as clusters: neighbouring frames share their view's corner biases
-        n_clusters = int(min(max(len(used) // 10, 2), cfg.clusters))
-        cov_g = bundle.cluster_covariance(P, w, (np.arange(len(used)) * n_clusters) // max(len(used), 1))
-    elif cfg.covariance == "views":
-        scale = _view_correlation_scale(P, cfg.view_bin_deg)
-        D = np.ones(cov_g.shape[0])
-        others = [m for m in range(len(P.R_m)) if m != P.root]
-        for k, m in enumerate(others):
-            D[6 * k:6 * k + 6] = np.sqrt(scale[m])
-        cov_g = cov_g * np.outer(D, D)
-    corner_cov = _corner_covariances(P, cov_g, cfg.marker_m, marker_ids)
-    out_poses = {}
-    for i, m in enumerate(marker_ids):
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = P.R_m[i], P.t_m[i]
-        out_poses[m] = T
-    K = P.K
-    cam_out = Camera(camera.width, camera.height, K, _dist_back(camera, P.dist)) if cfg.refine_intrinsics else camera
-    mrms, mobs = {}, {}
-    for i, m in enumerate(marker_ids):
-        sel = P.active & (P.obs_m == i)
-        mobs[m] = int(sel.sum())
-        mrms[m] = float(np.sqrt(np.mean(norms[sel] ** 2))) if sel.any() else float("nan")
-    cov = {}
-    for f in range(len(used)):
-        ms = sorted(marker_ids[j] for j in P.obs_m[(P.obs_f == f) & P.active])
-        for a in range(len(ms)):
-            for b in range(a + 1, len(ms)):
-                cov[(ms[a], ms[b])] = cov.get((ms[a], ms[b]), 0) + 1
-    fposes = {}
-    for k, f in enumerate(used):
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = P.R_f[k], P.t_f[k]
-        fposes[f] = T
-    return MapResult(out_poses, root, cam_out, used, len(dets), int(P.active.sum()), rejected, mrms, mobs,
-                     corner_cov, float(np.sqrt(sigma2 / 2.0)), total_it, norms[P.active].ravel(), cov,
-                     {"init_s": t_init - t0, "bundle_s": t_ba - t_init, "covariance_s": time.perf_counter() - t_ba},
-                     fposes)
+
+def _decide_intrinsics(frames, camera: Camera, poses, marker_ids, root, cfg: MapperConfig) -> IntrinsicsDecision:
+    """``cfg.intrinsics`` as asked, or for "auto" by held-out frames (``intrinsics``)."""
+    if cfg.intrinsics != "auto":
+        return IntrinsicsDecision(cfg.intrinsics == "refine", cfg.intrinsics)
+    if len(frames) < MIN_FRAMES:
+        return IntrinsicsDecision(False, "auto")
+    train_idx, test_idx = split_blocks(len(frames))
+    train = [frames[i] for i in train_idx]
+    # the held-out frames are posed by unweighted PnP: only their refined markers, or a detector's corners would
+    # set the pose and hide what the camera does
+    test = []
+    for f, ids, c, s in (frames[i] for i in test_idx):
+        keep = np.isfinite(s) & (np.asarray(s, float) < DETECTOR_SIGMA_PX)
+        test.append((f, ids[keep], c[keep], observation_weights(np.asarray(s, float)[keep])))
+    scores = {}
+    for refine in (False, True):
+        P, _ = _problem(train, camera, poses, marker_ids, root, cfg, refine)
+        P, _ = _robust_solve(P, cfg)
+        cam = Camera(camera.width, camera.height, P.K, _dist_back(camera, P.dist)) if refine else camera
+        scores[refine] = held_out_rms_px(test, {m: _T(P.R_m[i], P.t_m[i]) for i, m in enumerate(marker_ids)}, cam,
+                                         cfg.marker_m)
+    better = np.isfinite(scores[True]) and scores[True] < (1.0 - HELD_OUT_GAIN) * scores[False]
+    return IntrinsicsDecision(bool(better), "auto", scores[False], scores[True], len(train), len(test))
 
 
 def observation_weights(sigma_px: np.ndarray) -> np.ndarray:
@@ -210,55 +240,6 @@ def observation_weights(sigma_px: np.ndarray) -> np.ndarray:
     return (ref / s) ** 2
 
 
-def _view_correlation_scale(P: bundle.Problem, bin_deg: float) -> np.ndarray:
-    """Per marker: observations / distinct viewing directions (bins of ``bin_deg`` in the marker frame).
-
-    A marker's corner errors depend on how it is seen (perspective, blur, pixel phase), so frames that see it
-    from the same direction repeat the same error: they count as one independent look, not many.
-    """
-    M = len(P.R_m)
-    cam_c = -np.einsum("fji,fj->fi", P.R_f, P.t_f)                # camera centres in the map frame
-    out = np.ones(M)
-    for m in range(M):
-        sel = P.active & (P.obs_m == m)
-        if not sel.any():
-            continue
-        v = (cam_c[P.obs_f[sel]] - P.t_m[m]) @ P.R_m[m]            # into the marker frame
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        az = np.degrees(np.arctan2(v[:, 1], v[:, 0]))
-        el = np.degrees(np.arcsin(np.clip(v[:, 2], -1, 1)))
-        bins = {(int(a // bin_deg), int(e // bin_deg)) for a, e in zip(az, el)}
-        out[m] = sel.sum() / len(bins)
-    return out
-
-
 def _dist_back(camera: Camera, d14: np.ndarray) -> np.ndarray:
     n = max(len(camera.dist), 5)
     return d14[:n].copy()
-
-
-def _corner_covariances(P: bundle.Problem, cov_g: np.ndarray, marker_m: float,
-                        marker_ids: list[int]) -> dict[int, np.ndarray]:
-    """Corner covariances after removing the gauge (a rigid motion of the whole map), so they describe
-    the error left after a rigid alignment to the truth."""
-    M = len(P.R_m)
-    X = marker_corners_local(marker_m)
-    G = cov_g.shape[0]
-    corners = np.einsum("mij,kj->mki", P.R_m, X) + P.t_m[:, None, :]          # (M,4,3)
-    Jc = np.zeros((M, 4, 3, G))
-    others = [m for m in range(M) if m != P.root]
-    for k, m in enumerate(others):
-        q = corners[m] - P.t_m[m]
-        Jc[m, :, :, 6 * k:6 * k + 3] = -skew(q)
-        Jc[m, :, :, 6 * k + 3:6 * k + 6] = np.eye(3)
-    Jc = Jc.reshape(M * 12, G)
-    C = Jc @ cov_g @ Jc.T
-    c0 = corners.reshape(-1, 3) - corners.reshape(-1, 3).mean(axis=0)
-    Gr = np.zeros((M * 12, 6))
-    for k in range(M * 4):
-        Gr[3 * k:3 * k + 3, :3] = np.eye(3)
-        Gr[3 * k:3 * k + 3, 3:] = -skew(c0[k])
-    Pm = np.eye(M * 12) - Gr @ np.linalg.pinv(Gr)
-    C = Pm @ C @ Pm.T
-    blocks = C.reshape(M, 4, 3, M, 4, 3)
-    return {mid: np.array([blocks[i, k, :, i, k, :] for k in range(4)]) for i, mid in enumerate(marker_ids)}
