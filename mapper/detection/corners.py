@@ -53,7 +53,8 @@ COARSE_PIXELS_PER_EDGE = 100  # the first pass, which only has to bring the wind
 WIDE_MODULES = 0.25          # candidates for the passes: windows this much wider than the fits'
 REJECT_SIGMAS = 4.0          # an inner edge this far from the homography's line is dropped
 MAX_CHI2 = 9.0               # the marker's edges disagree with one homography: not refined
-LEVEL_TOLERANCE = 0.35       # edges whose ink or paper level is off the outer edges' by this share of the contrast
+LEVEL_TOLERANCE = 0.6        # edges whose ink or paper level is off the outer edges' by this share of the contrast
+                             # (real light varies across a marker: 0.35 refused half the markers of real webcams)
 SETTLE_PX = 0.05             # refine again while the corners move more than this (undistorted px): a
                              # window 0.05 px off centre is 1 % asymmetric, a bias of a few ppm
 ACCEPT_PX = 0.15             # a marker whose last pass still moved this much is not refined

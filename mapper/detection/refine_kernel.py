@@ -119,7 +119,7 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, bank, which, mods, ok, params, ton
     the windows close), until the corners move less than ``settle`` px or twice their own standard
     deviation, the first pass less than ``settle_first`` px (0 after a detector's corners; a prediction's
     windows are already close, so a small first move is its noise); a marker whose last pass still moved
-    ``accept`` px or more is not refined.
+    ``accept`` px or more, and more than four times its corners' standard deviation, is not refined.
 
     Hs (n,3,3) start and result; bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
     (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
@@ -149,6 +149,7 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, bank, which, mods, ok, params, ton
             strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
         nc = scan_box(rx, ry, gray, fx, np.linalg.inv(H), box, wides[w], strides, m, mods[i], cX, cY, cV)
         moved = np.inf
+        noise = 0.0
         prior = priors[i].copy()
         for p in range(caps.shape[0]):
             res = refine_marker(cX, cY, cV, nc, H, tables[w], m, mods[i], params, tone_invariant, prior, caps[p])
@@ -168,10 +169,12 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, bank, which, mods, ok, params, ton
             sigma = 0.0
             for c in range(4):
                 sigma += cov[i, c, 0, 0] + cov[i, c, 1, 1]
-            limit = max(settle, 2.0 * math.sqrt(sigma / 8.0))
-            if (p > 0 and moved < limit) or (p == 0 and moved < settle_first):
+            noise = math.sqrt(sigma / 8.0)
+            if (p > 0 and moved < max(settle, 2.0 * noise)) or (p == 0 and moved < settle_first):
                 break
-        ok[i] = moved < accept
+        # still moving after the last pass: refined if the moves are within its own noise (small, blurred
+        # markers jitter between passes as pixels change windows), else it has not settled on anything
+        ok[i] = moved < max(accept, 4.0 * noise)
         Hs[i] = H
         priors[i] = prior
     return bias, chi2, cov, passes

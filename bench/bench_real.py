@@ -1,0 +1,146 @@
+"""Corner refiners on real photos and videos, against the ChArUco board's own saddle points.
+
+Reference: the board's chessboard saddle points (X-junctions, symmetric, so a tone curve does not move them),
+found by OpenCV's CharucoDetector, define a homography from the board to each frame (in undistorted
+coordinates, through the camera calibrated on the same frames); it predicts every marker's corners from the
+board's printed geometry. Per marker and method: its perimeter over the predicted perimeter, and its corners'
+distance from the predicted ones.
+
+What the figures mean, and their limits: the saddle points carry the print's own errors (a board never lies
+perfectly flat, and its markers may be printed slightly larger or smaller than its squares: ink spread).
+The diagnostic that separates the print from a refiner: ink spread scales every marker's perimeter by one
+ratio, while a refiner's bias is constant in pixels, so per camera the perimeter ratio is fitted as
+ratio = c0 + 2 d / side_px, d the outward edge bias in px. Sizes span only a factor of two in these videos,
+so d is noisy: it is given with its standard error. The spread of c0 between cameras filming the same print
+is the cleanest figure: the print is the same, only the camera and its processing differ.
+
+Data: caliscope's four webcam videos (tests/data/caliscope, 1280x720, 4x5 board of 54 mm squares, markers
+0.75 of a square, DICT_4X4_1000, printed inverted; cam_1 mirrored) and OpenCV's tutorial ChArUco photos
+(tests/data/opencv_aruco_calibration, 5x7 board, 40 mm squares, 20 mm markers, DICT_6X6_250).
+
+    python bench/bench_real.py [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "tests" / "data"
+SETS = {
+    **{f"caliscope cam {k}": dict(path=DATA / "caliscope" / f"cam_{k}.mp4", board=(4, 5, 54.0, 40.5, "DICT_4X4_1000"),
+                                  invert=True, flip=(k == 1)) for k in range(4)},
+    "OpenCV tutorial photos": dict(path=DATA / "opencv_aruco_calibration", board=(5, 7, 40.0, 20.0, "DICT_6X6_250"),
+                                   invert=False, flip=False),
+}
+METHODS = ("ours", "ours, outer edges only", "OpenCV SUBPIX", "OpenCV APRILTAG", "OpenCV CONTOUR")
+
+
+def _perimeter(c: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+
+
+def _opencv_corners(gray, d, method: str):
+    import cv2
+
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = {"OpenCV SUBPIX": cv2.aruco.CORNER_REFINE_SUBPIX,
+                                "OpenCV APRILTAG": cv2.aruco.CORNER_REFINE_APRILTAG,
+                                "OpenCV CONTOUR": cv2.aruco.CORNER_REFINE_CONTOUR}[method]
+    c, ids, _ = cv2.aruco.ArucoDetector(d.cv_dictionary(), p).detectMarkers(gray)
+    if ids is None:
+        return {}
+    return {int(i): np.asarray(x, float).reshape(4, 2) for i, x in zip(ids.ravel(), c)}
+
+
+def study(name: str, spec: dict) -> dict:
+    import cv2
+
+    from mapper.calibration.board import BoardConfig
+    from mapper.calibration.calibrate import calibrate_views, detect_views
+    from mapper.camera.rays import undistort_pixels
+    from mapper.detection.corners import EdgeRefiner
+    from mapper.detection.video import open_video
+
+    board = BoardConfig(*spec["board"]).validate()
+    d = board.dict_info
+    src = open_video(spec["path"])
+    views, _ = detect_views(src, board, invert=spec["invert"], flip=spec["flip"], progress=False)
+    cam = calibrate_views(views, board, src.size).camera
+    fx = cam.K[0, 0]
+    obj = np.asarray(board.cv_board().getChessboardCorners(), float)[:, :2]
+    marker_obj = {i: c[:, :2] for i, c in board.markers()}
+    refiners = {"ours": EdgeRefiner.for_camera(cam, d),
+                "ours, outer edges only": EdgeRefiner.for_camera(cam, d, tone_invariant=False)}
+    by_view = {v.frame: v for v in views}
+    rows = {m: [] for m in METHODS}
+    for k, gray in src:
+        if k not in by_view or len(by_view[k].ids) < 12:
+            continue
+        if spec["flip"]:
+            gray = cv2.flip(gray, 1)
+        if spec["invert"]:
+            gray = 255 - gray
+        v = by_view[k]
+        Hb, _ = cv2.findHomography(obj[v.ids], undistort_pixels(cam, v.corners) * fx)
+        if Hb is None:
+            continue
+        found = {m: _opencv_corners(gray, d, m) for m in METHODS[2:]}
+        sub = found["OpenCV SUBPIX"]
+        ids = np.array(sorted(sub), int)
+        if len(ids) == 0:
+            continue
+        start = np.array([sub[i] for i in ids])
+        for m, ref in refiners.items():
+            r = ref.measure(gray, ids, start)
+            found[m] = {int(i): r.corners[j] for j, i in enumerate(ids) if r.ok[j]}
+        for m in METHODS:
+            for i, c in found[m].items():
+                if i not in marker_obj:
+                    continue
+                q = cv2.perspectiveTransform(marker_obj[i].reshape(-1, 1, 2), Hb).reshape(4, 2) / fx
+                pred = cam.project(np.c_[q, np.ones(4)])
+                side = _perimeter(pred) / 4.0
+                rows[m].append((_perimeter(c) / _perimeter(pred) - 1.0, side,
+                                float(np.sqrt(np.mean(np.sum((c - pred) ** 2, axis=1))))))
+    out = {"frames": len(by_view), "camera_fx": float(fx)}
+    for m, rr in rows.items():
+        if len(rr) < 5:
+            out[m] = {"markers": len(rr)}
+            continue
+        a = np.array(rr)
+        ratio, side = a[:, 0], a[:, 1]
+        # ratio = c0 + 2 d / side: least squares with standard errors
+        X = np.c_[np.ones(len(a)), 2.0 / side]
+        coef, res, *_ = np.linalg.lstsq(X, ratio, rcond=None)
+        s2 = float(np.sum((ratio - X @ coef) ** 2) / max(len(a) - 2, 1))
+        cov = s2 * np.linalg.inv(X.T @ X)
+        out[m] = {"markers": len(a), "perimeter_ppm": float(np.mean(ratio) * 1e6),
+                  "c0_ppm": float(coef[0] * 1e6), "d_px": float(coef[1]), "d_px_se": float(np.sqrt(cov[1, 1])),
+                  "corner_offset_rms_px": float(np.sqrt(np.mean(a[:, 2] ** 2))),
+                  "side_px_range": [float(side.min()), float(side.max())]}
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    import cv2
+
+    cv2.setNumThreads(1)
+    res = {name: study(name, spec) for name, spec in SETS.items()}
+    cams = [n for n in res if n.startswith("caliscope")]
+    res["spread between caliscope cameras (max - min of c0, ppm)"] = {
+        m: float(np.ptp([res[n][m]["c0_ppm"] for n in cams if "c0_ppm" in res[n][m]])) for m in METHODS}
+    print(json.dumps(res, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
