@@ -26,6 +26,7 @@ pyc: $(STAMP)
 	$(PY) -m compileall -q ramdesign mapper estimator
 
 demo: $(STAMP) pyc
+	mkdir -p outputs
 	$(VENV)/bin/ram demo --out outputs/demo --force
 
 test: $(STAMP) debs pyc

@@ -1,23 +1,33 @@
-"""Corner benchmark: our edge-fit corners against OpenCV's sub-pixel corners, on the same detections of the
-450-frame orbit video (bench_map.py makes it), against the simulator's exact corners.
+"""Corner benchmark: our corners against OpenCV's, on the same markers of the 450-frame orbit of every camera
+profile (``common.CAMERA_RUNS``; bench_map.py makes the videos), against the simulator's exact corners.
 
-Reports RMS / median / 95th percentile corner error (px), the mean perimeter ratio minus one (ppm: a scale
-bias of every map made from these corners), refinement time per frame, and how many markers refined.
+Per profile: RMS / median / 95th percentile corner error (px), the mean perimeter ratio minus one (ppm: the
+scale bias of a map made from these corners), the share of detected markers refined, and how honest the
+reported covariance is (share of corners within their 2-sigma ellipse, 2D 95.45 % level). Baselines in the
+same run on the same markers: OpenCV's CORNER_REFINE_SUBPIX (the detector our refinement starts from) and
+CORNER_REFINE_APRILTAG (a second detection, matched by id). Refinement time per frame on one core.
 
-    python bench/bench_corners.py [--json out.json]
+    python bench/bench_corners.py [--cameras linear,webcam] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-SIM = ROOT / "outputs" / "bench" / "sim_orbit450"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import orbit, runs_arg  # noqa: E402
+
+CHI2_2D_2SIGMA = 6.18      # 95.45 % of a 2D Gaussian lies within this squared Mahalanobis distance
+
+
+def _perimeter(c):
+    return np.sum(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1))
 
 
 def stats(errs: list[np.ndarray], per: list[float]) -> dict:
@@ -26,7 +36,7 @@ def stats(errs: list[np.ndarray], per: list[float]) -> dict:
             "p95_px": float(np.percentile(e, 95)), "perimeter_bias_ppm": float(np.mean(per) * 1e6)}
 
 
-def main():
+def measure(sim: Path) -> dict:
     import cv2
 
     from mapper.camera import Camera
@@ -34,23 +44,20 @@ def main():
     from mapper.detection.detect import make_detector
     from ramdesign.dictionaries import resolve_dictionary
 
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--json")
-    args = ap.parse_args()
-    if not (SIM / "truth.json").exists():
-        raise SystemExit("run bench/bench_map.py first: it simulates the orbit video")
     cv2.setNumThreads(1)
-    truth = json.loads((SIM / "truth.json").read_text())["frames"]
-    cam = Camera.load(SIM / "camera.yml")
+    truth = json.loads((sim / "truth.json").read_text())["frames"]
+    cam = Camera.load(sim / "camera.yml")
     d = resolve_dictionary("ARUCO_MIP_36h12")
-    det = make_detector(d)
+    det, det_april = make_detector(d), make_detector(d, "apriltag")
     ref = EdgeRefiner.for_camera(cam, d)
-    cap = cv2.VideoCapture(str(SIM / "video.avi"))
-    ours_e, cv_e, cv_all_e, ours_p, cv_p, cv_all_p, t_ref = [], [], [], [], [], [], []
+    cap = cv2.VideoCapture(str(sim / "video.avi"))
+    acc = {k: ([], []) for k in ("ours", "subpix", "apriltag", "subpix_all")}
+    d2, t_ref = [], []
     n_det = n_ok = 0
 
-    def perim(c):
-        return np.sum(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1))
+    def add(key, c, T):
+        acc[key][0].append(c - T)
+        acc[key][1].append(_perimeter(c) / _perimeter(T) - 1)
 
     for f in truth:
         ok, fr = cap.read()
@@ -62,25 +69,42 @@ def main():
         keep = [i for i, m in enumerate(ids) if str(m) in f["corners_px"]]
         ids = ids[keep]
         c = np.array([c[i].reshape(4, 2) for i in keep], float)
+        ca, ida, _ = det_april.detectMarkers(g)
+        april = {} if ida is None else {int(m): x.reshape(4, 2) for m, x in zip(ida.ravel(), ca)}
         t = time.perf_counter()
-        rc, okm = ref.refine(g, ids, c)
+        r = ref.measure(g, ids, c)
         t_ref.append(time.perf_counter() - t)
         for i, m in enumerate(ids):
             T = np.array(f["corners_px"][str(m)])
             n_det += 1
-            cv_all_e.append(c[i] - T)
-            cv_all_p.append(perim(c[i]) / perim(T) - 1)
-            if okm[i]:
+            add("subpix_all", c[i], T)
+            if r.ok[i] and int(m) in april:
                 n_ok += 1
-                ours_e.append(rc[i] - T)
-                ours_p.append(perim(rc[i]) / perim(T) - 1)
-                cv_e.append(c[i] - T)
-                cv_p.append(perim(c[i]) / perim(T) - 1)
-    res = {"markers_detected": n_det, "markers_refined": n_ok,
-           "ours_refined": stats(ours_e, ours_p),
-           "opencv_subpix_same_markers": stats(cv_e, cv_p),
-           "opencv_subpix_all_markers": stats(cv_all_e, cv_all_p),
-           "refine_ms_per_frame_median": float(np.median(t_ref) * 1000)}
+                add("ours", r.corners[i], T)
+                add("subpix", c[i], T)
+                add("apriltag", april[int(m)], T)
+                for j in range(4):
+                    e = r.corners[i, j] - T[j]
+                    d2.append(e @ np.linalg.solve(r.covariance[i, j], e))
+    names = {"ours": "ours_refined", "subpix": "opencv_subpix_same_markers",
+             "apriltag": "opencv_apriltag_same_markers", "subpix_all": "opencv_subpix_all_detected"}
+    res = {"markers_detected": n_det, "markers_refined": n_ok, "share_refined": n_ok / max(n_det, 1)}
+    res |= {names[k]: stats(*v) for k, v in acc.items()}
+    res["ours_refined"]["coverage_2sigma"] = float(np.mean(np.array(d2) < CHI2_2D_2SIGMA))
+    res["ours_refined"]["median_mahalanobis2"] = float(np.median(d2))
+    res["refine_ms_per_frame_median"] = float(np.median(t_ref) * 1000)
+    return res
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cameras", help="camera runs to measure (default: all of common.CAMERA_RUNS)")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    res = {}
+    for run in runs_arg(args.cameras):
+        print(f"== corners, camera {run}", file=sys.stderr, flush=True)
+        res[run] = measure(orbit(run))
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

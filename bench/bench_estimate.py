@@ -1,15 +1,17 @@
-"""Tracking benchmark: ``ram estimate`` against a plain OpenCV pipeline at five static stations.
+"""Tracking benchmark: ``ram estimate`` against a plain OpenCV pipeline at five static stations, for every
+camera profile of ``common.CAMERA_RUNS``.
 
 The as-built default target at five stations 1.15-1.91 m from the thesis's webcam, 30 frames each with
-fresh noise (like the thesis's P1-P5). Scored on the target's centroid against the truth: per-frame
-median error, every station's barycentre error, rotation, per-frame time on one core, and how well the
-reported sigma covers the true error. Estimated once with the true map, and once end to end with a map
-measured by ``ram map`` from the orbit video of bench_map.py. Baseline in the same run: OpenCV's ArUco
-detector with sub-pixel corners, SQPnP on all corners, then solvePnPRefineLM; for the whole command, that
-pipeline as the standalone script a user would write (``bench/opencv_estimate.py``), timed against
-``ram estimate`` on the same video in alternating runs (median of five each).
+fresh noise (like the thesis's P1-P5), through each camera's processing. Scored on the target's centroid
+against the truth: per-frame median error, every station's barycentre error, rotation, per-frame time on one
+core, and how well the reported sigma covers the true error. Estimated once with the true map, and once end
+to end with a map measured by ``ram map`` from the same camera's orbit video (bench_map.py). Baselines in
+the same run: OpenCV's ArUco detector with SUBPIX or APRILTAG corners, SQPnP on all corners, then
+solvePnPRefineLM; for the whole command (webcam only), that pipeline as the standalone script a user would
+write (``bench/opencv_estimate.py``), timed against ``ram estimate`` on the same video in alternating runs
+(median of five each).
 
-    python bench/bench_estimate.py [--json out.json]
+    python bench/bench_estimate.py [--cameras linear,webcam] [--json out.json]
 """
 
 from __future__ import annotations
@@ -28,9 +30,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
-OUT = ROOT / "outputs" / "bench"
-RAM = [sys.executable, "-m", "estimator.main"]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import OUT, RAM, ROOT, mapped, orbit, runs_arg, stations  # noqa: E402
 
 
 def frames_of(video: Path):
@@ -90,13 +91,14 @@ def profile(video, mm, cam) -> dict:
     for k, g in enumerate(frames):
         tr.track(k, g)
     prof.disable()
-    wanted = {"track": "whole frame", "_kernel": "edge fits (compiled)", "_frame_band": "band selection (compiled)",
-              "refine": "corner refinement, all of it", "from_prediction": "prediction and code check",
+    wanted = {"track": "whole frame", "measure": "corner refinement, all of it",
+              "refine_frame": "edge fits and homographies (compiled)",
+              "from_prediction": "prediction and code check",
               "detect": "ArUco detection (when the prediction fails)", "estimate_pose": "pose, rejection, covariance",
               "ensure": "rays of new image tiles"}
     out: dict[str, float] = {}
     for (file, _, name), (_, _, _, cum, _) in pstats.Stats(prof).stats.items():
-        if name in wanted and (name != "refine" or file.endswith("corners.py")):
+        if name in wanted and (name != "measure" or file.endswith("corners.py")):
             out[wanted[name]] = out.get(wanted[name], 0.0) + cum * 1000 / len(frames)
     return out
 
@@ -162,58 +164,58 @@ def whole_command(sim: Path, repeats: int) -> dict:
     return out
 
 
+def track(run: str, detect_every_frame: bool) -> dict:
+    """Camera ``run``'s five stations, tracked with the true map and with the map ``ram map`` measured from the
+    same camera's orbit: ours and the OpenCV baselines (SUBPIX and APRILTAG corners), one core."""
+    from estimator.baseline import opencv_track
+    from mapper.camera import Camera
+    from ramdesign.markermap import MarkerMap
+
+    sim = stations(run)
+    truth = json.loads((sim / "truth.json").read_text())
+    true_corners = {int(k): np.array(v) for k, v in truth["markers"].items()}
+    cam = Camera.load(sim / "camera.yml")
+    if not mapped(run).exists():
+        raise SystemExit(f"run bench/bench_map.py --cameras '{run}' first: it measures the map this tracks with")
+    res = {}
+    for name, mm in (("true_map", MarkerMap.load(sim / "truth_map.yml")), ("mapped_by_ram_map", MarkerMap.load(mapped(run)))):
+        p_ours, t_ours, sig = ours(sim / "video.avi", mm, cam)
+        res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, sig, t_ours)}
+        res[name]["ours"]["mean_ms_per_frame"] = float(np.mean(t_ours) * 1000)
+        if detect_every_frame:
+            p_det, t_det, sig_det = ours(sim / "video.avi", mm, cam, predict=False)
+            res[name]["ours_detecting_every_frame"] = score(p_det, truth["frames"], mm, true_corners, sig_det, t_det)
+        for method in ("subpix", "apriltag"):
+            p_cv, t_cv = opencv_track(frames_of(sim / "video.avi"), mm, cam, method)
+            res[name][f"opencv_{method}"] = score(p_cv, truth["frames"], mm, true_corners, times=t_cv)
+    return res
+
+
 def main():
     import cv2
 
     from mapper.camera import Camera
-    from ramdesign.config import DesignConfig
-    from ramdesign.design_cmd import design_summary
     from ramdesign.markermap import MarkerMap
 
     cv2.setNumThreads(1)
     ap = argparse.ArgumentParser()
+    ap.add_argument("--cameras", help="camera runs to measure (default: all of common.CAMERA_RUNS)")
     ap.add_argument("--json")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
-    d = OUT / "design_default"
-    if not (d / "design.json").exists():
-        d.mkdir(parents=True, exist_ok=True)
-        cfg = DesignConfig().validate()
-        cfg.design_map().save(d / "design.yml")
-        (d / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
-    sim = OUT / "sim_stations5x30"
-    if not (sim / "truth.json").exists():
-        subprocess.run([*RAM, "simulate", "--design", str(d / "design.yml"), "--trajectory", "stations", "--frames",
-                        "150", "--seed", "3", "--target-seed", "0", "--out", str(sim), "--force", "--quiet"], check=True)
-    truth = json.loads((sim / "truth.json").read_text())
-    true_corners = {int(k): np.array(v) for k, v in truth["markers"].items()}
-    true_map = MarkerMap.load(sim / "truth_map.yml")
-    cam = Camera.load(sim / "camera.yml")
-    res = {}
-    maps = {"true_map": true_map}
-    orbit_map = OUT / "map_orbit450.yml"
-    if not orbit_map.exists():
-        raise SystemExit("run bench/bench_map.py first: it measures the map this benchmark tracks with")
-    maps["mapped_by_ram_map"] = MarkerMap.load(orbit_map)
-    from estimator.baseline import opencv_track
-
-    for name, mm in maps.items():
-        p_ours, t_ours, sig = ours(sim / "video.avi", mm, cam)
-        p_det, t_det, sig_det = ours(sim / "video.avi", mm, cam, predict=False)
-        p_cv, t_cv = opencv_track(frames_of(sim / "video.avi"), mm, cam)
-        res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, sig, t_ours),
-                     "ours_detecting_every_frame": score(p_det, truth["frames"], mm, true_corners, sig_det, t_det),
-                     "baseline_opencv": score(p_cv, truth["frames"], mm, true_corners, times=t_cv)}
-        res[name]["ours"]["mean_ms_per_frame"] = float(np.mean(t_ours) * 1000)
-        res[name]["baseline_opencv"]["mean_ms_per_frame"] = float(np.mean(t_cv) * 1000)
-    # (sim_orbit450 is seed 0: the same fabricated target as these stations, --target-seed 0)
-    # the whole command, as a user runs it, against the plain OpenCV script on the same video; alternated,
-    # because the machine's speed drifts over seconds
-    res["profile_ms_per_frame"] = profile(sim / "video.avi", true_map, cam)
+    res: dict = {"cameras": {}}
+    for run in runs_arg(args.cameras):
+        print(f"== tracking, camera {run}", file=sys.stderr, flush=True)
+        res["cameras"][run] = track(run, detect_every_frame=(run == "webcam"))
+    # the default camera only: where a frame's time goes, occluders, and the whole command against the plain
+    # OpenCV script on the same video, alternated, because the machine's speed drifts over seconds
+    sim = stations("webcam")
+    res["profile_ms_per_frame"] = profile(sim / "video.avi", MarkerMap.load(sim / "truth_map.yml"),
+                                          Camera.load(sim / "camera.yml"))
     res["occluders"] = occluders()
     res["command_s"] = whole_command(sim, 5)
     # a longer video (the 450-frame orbit, moving): start-up weighs less, the per-frame speed more
-    res["command_s_orbit450"] = whole_command(OUT / "sim_orbit450", 3)
+    res["command_s_orbit450"] = whole_command(orbit("webcam"), 3)
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

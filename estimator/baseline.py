@@ -12,13 +12,14 @@ from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.markermap import MarkerMap
 
 
-def opencv_track(frames, mm: MarkerMap, cam: Camera) -> tuple[list, list[float]]:
-    """(T_cam_map or None per frame, seconds per frame) over an iterable of grey images."""
+def opencv_track(frames, mm: MarkerMap, cam: Camera, corners: str = "subpix") -> tuple[list, list[float]]:
+    """(T_cam_map or None per frame, seconds per frame) over an iterable of grey images, with OpenCV's
+    ``corners`` refinement (``make_detector``), SQPnP on every corner in view, then solvePnPRefineLM."""
     import cv2
 
-    p = cv2.aruco.DetectorParameters()
-    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    det = cv2.aruco.ArucoDetector(resolve_dictionary(mm.dictionary).cv_dictionary(), p)
+    from mapper.detection.detect import make_detector
+
+    det = make_detector(resolve_dictionary(mm.dictionary), corners)
     poses, times = [], []
     for g in frames:
         t = time.perf_counter()

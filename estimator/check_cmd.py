@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ramdesign.atomic import check_output_dir, staged_dir
+from ramdesign.atomic import check_output_dir, final_path, staged_dir
 from ramdesign.errors import UserError
 from ramdesign.provenance import provenance
 
@@ -40,6 +40,9 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
               map_path: Path | None = None, camera_path: Path | None = None) -> dict:
     ps = read_poses(poses)
     frames, valid, t, R, n_markers = ps.frames, ps.valid, ps.t, ps.R, ps.n_markers
+    if not valid.any():
+        raise UserError(f"{poses}: none of its {len(frames)} frames has a pose, so there is nothing to check: "
+                        "estimate with the map and camera of that video")
     truth_T = None
     if truth is not None:
         from mapper.sim.scoring import load_truth
@@ -62,7 +65,7 @@ def run_check(poses: Path, *, truth: Path | None = None, stations: str = "auto",
         runs = [r for r in runs if len(r)]
     if not runs:
         raise UserError(f"{poses}: no static station found (runs of 5 or more frames that move under 5 mm)")
-    out = {"provenance": provenance(), "poses": str(poses), "frames": len(frames), "frames_with_pose": int(valid.sum()),
+    out = {"provenance": provenance(), "poses": final_path(poses), "frames": len(frames), "frames_with_pose": int(valid.sum()),
            "markers_per_frame": {"mean": float(n_markers[valid].mean()) if valid.any() else 0.0,
                                  "min": int(n_markers[valid].min()) if valid.any() else 0,
                                  "max": int(n_markers[valid].max()) if valid.any() else 0},

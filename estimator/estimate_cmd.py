@@ -12,20 +12,24 @@ import numpy as np
 
 from mapper.camera import Camera
 from mapper.detection.video import VideoSource, open_input
-from ramdesign.atomic import check_output_file, staged_files
+from ramdesign.atomic import check_output_file, final_path, staged_files
+from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
 from ramdesign.provenance import provenance
 
 from estimator import poses_csv
 
 def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *, force: bool = False,
-                 quiet: bool = False, handeye: Path | None = None, tcp_offset_m=None, refine: bool = True) -> dict:
+                 quiet: bool = False, handeye: Path | None = None, tcp_offset_m=None, refine: bool = True,
+                 max_frames: int | None = None) -> dict:
     from ramdesign.progress import bar as progress_bar
 
+    if max_frames is not None and max_frames < 1:
+        raise UserError(f"--max-frames must be at least 1, got {max_frames}")
     mm = MarkerMap.load(Path(map_path))
     camera = Camera.load(camera_path)
     source = open_input(str(input_spec))
-    camera.check_image_size(source.size, camera_file=camera_path)
+    camera.check_image_size(source.size, camera_file=camera_path, input_name=f"{input_spec}")
     T_base_tcp = None
     if handeye is not None:
         from estimator.handeye import HandEye, tcp_transform
@@ -57,6 +61,8 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     bar = progress_bar(total=source.count or None, desc="tracking", enabled=not (quiet or to_stdout))
     try:
         for k, gray in frames:
+            if max_frames is not None and rows >= max_frames:
+                break
             res = tracker.track(k, gray)
             tcp = T_base_tcp(res.pose.T_cam_map) if T_base_tcp is not None and res.pose is not None else None
             writer.writerow(poses_csv.pose_row(k, k / fps, res.pose, res.ids, tcp, tcp=T_base_tcp is not None))
@@ -71,7 +77,14 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
             bar.update(1)
     finally:
         bar.close()
-    summary = {"provenance": provenance(), "input": str(input_spec), "map": str(map_path), "frames": rows, "frames_with_pose": n_pose,
+        getattr(frames, "close", lambda: None)()     # stop decoding ahead, release a live camera
+    damaged = source.check_complete() if isinstance(source, VideoSource) and max_frames is None else None
+    if damaged:
+        print(damaged, file=sys.stderr, flush=True)
+    if n_pose == 0 and rows:
+        print(f"warning: none of the map's {len(mm.ids)} markers ({mm.dictionary}) gave a pose in {rows} frames: "
+              "is it the map and camera of this video?", file=sys.stderr, flush=True)
+    summary = {"provenance": provenance(), "input": final_path(input_spec), "map": final_path(map_path), "frames": rows, "frames_with_pose": n_pose,
                # markers taken where the last poses predicted them (checked by their codes), no detection
                "frames_tracked_by_prediction": n_predicted,
                "markers": {str(m): {"frames": len(v), "median_rms_px": float(np.median(v)) if v else None,
@@ -83,5 +96,5 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
             t_csv.write_text(buf.getvalue())
             t_json.write_text(json.dumps(summary, indent=2) + "\n")
         if not quiet:
-            print(f"wrote {out}: {rows} frames, {n_pose} with a pose", file=sys.stderr)
+            print(f"wrote {final_path(out)}: {rows} frames, {n_pose} with a pose", file=sys.stderr)
     return summary

@@ -39,7 +39,8 @@ class HandEye:
 
     @classmethod
     def load(cls, path: Path) -> "HandEye":
-        fs = open_filestorage(read_text(path, "hand-eye file", "ram handeye writes one"), str(path))
+        fs = open_filestorage(read_text(path, "hand-eye file", "ram handeye writes one"), str(path),
+                              "the hand-eye .yml ram handeye wrote")
         try:
             mats = {}
             for key in ("T_base_cam", "T_flange_ram"):

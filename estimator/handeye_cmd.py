@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ramdesign.atomic import check_output_file, staged_files
+from ramdesign.atomic import check_output_file, final_path, staged_files
 from ramdesign.provenance import provenance
 from ramdesign.errors import UserError
 
@@ -66,7 +66,7 @@ def run_handeye(poses: Path, robot_csv: Path, out: Path, *, model: str = "ur5", 
                         "poses are needed (check that both name the same frame numbers)")
     he = solve_handeye(np.array(A), np.array(B))
     side = Path(out).with_suffix(".json")
-    summary = {"provenance": provenance(), "poses": str(poses), "robot": str(robot_csv), "model": model,
+    summary = {"provenance": provenance(), "poses": final_path(poses), "robot": final_path(robot_csv), "model": model,
                "stations": len(A), "T_base_cam": he.T_base_cam.tolist(), "T_flange_ram": he.T_flange_ram.tolist(),
                "residual_pos_mm": he.residual_pos_mm, "residual_rot_deg": he.residual_rot_deg,
                "sigma": he.sigma}
@@ -74,6 +74,6 @@ def run_handeye(poses: Path, robot_csv: Path, out: Path, *, model: str = "ur5", 
         t_yml.write_text(he.to_yaml())
         t_json.write_text(json.dumps(summary, indent=2) + "\n")
     if not quiet:
-        print(f"wrote {out}: {len(A)} poses, loop residual {he.residual_pos_mm:.3f} mm / {he.residual_rot_deg:.4f} deg",
+        print(f"wrote {final_path(out)}: {len(A)} poses, loop residual {he.residual_pos_mm:.3f} mm / {he.residual_rot_deg:.4f} deg",
               file=sys.stderr)
     return he

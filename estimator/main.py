@@ -13,8 +13,35 @@ import sys
 COMMAND_MODULES = ("ramdesign.cli", "mapper.cli", "estimator.cli")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the main thread is, so a killed run cleans up exactly as an interrupted one."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+class DefaultsHelp(argparse.RawDescriptionHelpFormatter):
+    """Help lines end with the option's default where the text does not say it already (flags, and options
+    without a default, have nothing to add)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text.lower() or action.default in (None, False, argparse.SUPPRESS) or action.required \
+                or not action.option_strings:
+            return text
+        value = action.default
+        if isinstance(value, (list, tuple)):
+            value = ",".join(str(v) for v in value)
+        return f"{text} (default {value})"
+
+
 class OneLineParser(argparse.ArgumentParser):
     """Argument errors as one line on stderr (exit 2), pointing at --help instead of repeating the usage."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", DefaultsHelp)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -45,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # OpenCV's own warnings (video back-ends probing a missing camera...) would add lines to our one-line errors
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    # FFmpeg's own lines on a damaged video ("[mjpeg @ 0x...] overread 8"): fatal ones only; the commands say
+    # what the damage means (VideoSource.check_complete)
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
@@ -55,14 +85,18 @@ def main(argv: list[str] | None = None) -> int:
     from ramdesign.provenance import set_command
 
     set_command(argv)
+    import signal
+
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.run(args) or 0)
     except UserError as e:
         print(f"ram {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"ram {args.command}: interrupted; no output was written", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        how = "terminated" if isinstance(e, Terminated) else "interrupted"
+        print(f"ram {args.command}: {how}; no output was written", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
     except ModuleNotFoundError as e:
         if e.name and e.name.split(".")[0] not in ("ramdesign", "mapper", "estimator"):
             print(f"ram {args.command}: error: the Python package {e.name} is missing from this installation: "

@@ -26,11 +26,14 @@ def _pair(text: str) -> tuple[float, float]:
 
 MAP_HELP = """Measure the fabricated target from a video (or images) of it: ArUco MarkerMap YAML (meters).
 
-Detects the markers in every frame, refines each marker's corners by fitting its four border edges,
-builds the initial map from the pose quiver (IPPE, spanning tree, rotation and translation averaging) and
-refines markers and frames (and, with --refine-intrinsics, the camera) by sparse bundle adjustment.
-Writes OUT (the map), OUT.json (frames used, per-marker residuals, observation counts, 1-sigma corner
-uncertainty, as-built deviations with --design) and with --report a folder of pictures and report.pdf."""
+Detects the markers in every frame and refines each marker's corners from the outer and inner edges of its
+black border stripe (unbiased under a camera's tone curve; markers it cannot refine take part with OpenCV's
+corners at a larger noise), builds the initial map from the pose quiver (IPPE, spanning tree, rotation and
+translation averaging) and refines markers and frames by sparse bundle adjustment, weighted by each corner's
+uncertainty. With --intrinsics auto the camera is refined too when frames held back from the fit confirm it.
+Writes OUT (the map), OUT.json (frames used, what was detected and refined, per-marker residuals, 1-sigma
+corner uncertainty, as-built deviations with --design), OUT_camera.yml when the camera was refined, and with
+--report a folder of pictures and report.pdf."""
 
 
 def _squares(text: str) -> tuple[int, int]:
@@ -45,34 +48,37 @@ def register(sub) -> None:
     p = sub.add_parser("board", help="write a printable ChArUco calibration board",
                        description="Write board.pdf (exact scale, PrintScaling None, 100 mm check bar) and board.yml.")
     p.add_argument("--squares", type=_squares, default=(7, 5), help="COLSxROWS chessboard squares (default 7x5)")
-    p.add_argument("--square-mm", type=float, default=30.0)
-    p.add_argument("--marker-mm", type=float, default=22.0)
-    p.add_argument("--dictionary", default="DICT_5X5_100")
+    p.add_argument("--square-mm", type=float, default=30.0, help="chessboard square side, mm")
+    p.add_argument("--marker-mm", type=float, default=22.0, help="marker side inside a white square, mm")
+    p.add_argument("--dictionary", default="DICT_5X5_100", help="marker dictionary")
     p.add_argument("--legacy-pattern", action="store_true", help="OpenCV < 4.6 layout (even row counts)")
-    p.add_argument("--paper", default="A4", type=str.upper, choices=["A4", "LETTER"])
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--invert", action="store_true", help="the board is (to be) printed white on black")
+    p.add_argument("--describe", action="store_true",
+                   help="a board that exists already (printed by another tool, any size): write board.yml only")
+    p.add_argument("--paper", default="A4", type=str.upper, choices=["A4", "LETTER"], help="paper of board.pdf")
+    p.add_argument("--out", type=Path, required=True, help="folder to write board.pdf and board.yml into")
+    p.add_argument("--force", action="store_true", help="replace an existing --out folder")
+    p.add_argument("--quiet", action="store_true", help="no summary line")
     p.set_defaults(run=run_board)
 
     p = sub.add_parser("calibrate", help="calibrate the camera from views of a ChArUco board",
                        description="Calibrate a camera from a video, folder or glob of ChArUco board views. "
                                    "Writes OUT (OpenCV camera file) and OUT.json (RMS, standard deviations, "
                                    "per-view errors, views used, warnings).")
-    p.add_argument("input")
-    p.add_argument("--board", type=Path, help="board.yml written by ram board")
+    p.add_argument("input", help="video file, folder of images (natural order) or glob of the board")
+    p.add_argument("--board", type=Path, help="board.yml written by ram board (or ram board --describe)")
     p.add_argument("--squares", type=_squares, help="COLSxROWS, instead of --board")
-    p.add_argument("--square-mm", type=float)
-    p.add_argument("--marker-mm", type=float)
-    p.add_argument("--dictionary", default="DICT_5X5_100")
-    p.add_argument("--legacy-pattern", action="store_true")
-    p.add_argument("--invert", action="store_true", help="the board is printed white on black")
+    p.add_argument("--square-mm", type=float, help="with --squares: chessboard square side, mm")
+    p.add_argument("--marker-mm", type=float, help="with --squares: marker side, mm")
+    p.add_argument("--dictionary", default="DICT_5X5_100", help="with --squares: marker dictionary")
+    p.add_argument("--legacy-pattern", action="store_true", help="with --squares: OpenCV < 4.6 layout")
+    p.add_argument("--invert", action="store_true", help="the board is printed white on black (board.yml can say so)")
     p.add_argument("--flip", action="store_true", help="the video is mirrored left-right")
     p.add_argument("--max-views", type=int, default=60, help="diverse views chosen from a long video (default 60)")
     p.add_argument("--report", type=Path, help="folder for coverage.png")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", type=Path, required=True, help="camera file to write (.yml, OpenCV's format)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     p.set_defaults(run=run_calibrate)
 
     p = sub.add_parser("detect", help="every frame's detected and refined marker corners, as JSON",
@@ -90,12 +96,11 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress or summary")
     p.set_defaults(run=run_detect)
 
-    p = sub.add_parser("map", help="measure the target's marker map from a video", description=MAP_HELP,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("map", help="measure the target's marker map from a video", description=MAP_HELP)
     p.add_argument("input", help="video file, folder of images (natural order) or glob")
     p.add_argument("--camera", type=Path, required=True, help="OpenCV camera file of the camera that filmed it")
     p.add_argument("--marker-mm", type=float, help="printed marker side in mm, border included (default: from --design)")
-    p.add_argument("--dictionary", default="ARUCO_MIP_36h12")
+    p.add_argument("--dictionary", default="ARUCO_MIP_36h12", help="marker dictionary")
     p.add_argument("--design", type=Path, help="design.yml: express the map in the RAM frame, report deviations")
     p.add_argument("--intrinsics", default="auto", choices=["auto", "fixed", "refine"],
                    help="refine the camera's intrinsics too: auto (default) when frames held back from the fit "
@@ -106,21 +111,21 @@ def register(sub) -> None:
                    help="OpenCV's corners for every marker instead of the edge refinement (a baseline; much less "
                         "accurate)")
     p.add_argument("--report", type=Path, help="folder for the pictures and report.pdf")
-    p.add_argument("--workers", type=int, help="processes for detection (default: all cores)")
+    p.add_argument("--workers", type=int, help="detection threads (default: all cores)")
     p.add_argument("--out", type=Path, required=True, help="map file to write (.yml)")
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary lines")
     p.add_argument("--verbose", action="store_true", help="print the bundle adjustment's iterations")
     p.set_defaults(run=run_map)
 
-    p = sub.add_parser("simulate", help="render a synthetic video with exact ground truth", description=HELP,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("simulate", help="render a synthetic video with exact ground truth", description=HELP)
     p.add_argument("--design", type=Path, required=True, help="design.yml written by ram design (design.json beside it)")
     p.add_argument("--camera", type=Path, help="OpenCV camera file (default: the thesis's webcam)")
-    p.add_argument("--trajectory", default="orbit", choices=["orbit", "stations", "handheld"])
+    p.add_argument("--trajectory", default="orbit", choices=["orbit", "stations", "handheld"],
+                   help="how the camera moves (see above)")
     p.add_argument("--frames", type=int, default=None, help="frames in all (default: orbit/handheld 450, stations 30 each)")
     p.add_argument("--stations", type=int, default=5, help="number of stations (default 5)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise, the path and a random camera")
     p.add_argument("--target-seed", type=int,
                    help="seed of the as-built target (default: --seed); equal values film the same target twice")
     p.add_argument("--as-built-mm", type=float, default=0.8, help="RMS sticker offset, mm (default 0.8)")
@@ -139,9 +144,9 @@ def register(sub) -> None:
     p.add_argument("--jpeg-quality", type=int, help="MJPEG quality (default: the profile's)")
     p.add_argument("--rolling-shutter-ms", type=float,
                    help="row readout time top to bottom, ms (default: the profile's, 0: a global shutter)")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", type=Path, required=True, help="folder to write")
+    p.add_argument("--force", action="store_true", help="replace an existing --out folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     p.set_defaults(run=run)
 
 
@@ -150,8 +155,8 @@ def run_board(args) -> int:
     from mapper.calibration.calibrate_cmd import run_board as work
 
     cfg = BoardConfig(args.squares[0], args.squares[1], args.square_mm, args.marker_mm, args.dictionary,
-                      args.legacy_pattern)
-    work(cfg, args.paper, args.out, force=args.force, quiet=args.quiet)
+                      args.legacy_pattern, args.invert)
+    work(cfg, args.paper, args.out, force=args.force, quiet=args.quiet, describe=args.describe)
     return 0
 
 
@@ -165,10 +170,10 @@ def run_calibrate(args) -> int:
         board = BoardConfig.load(args.board)
     elif args.squares and args.square_mm and args.marker_mm:
         board = BoardConfig(args.squares[0], args.squares[1], args.square_mm, args.marker_mm, args.dictionary,
-                            args.legacy_pattern)
+                            args.legacy_pattern, args.invert)
     else:
         raise UserError("give --board board.yml, or --squares, --square-mm and --marker-mm")
-    work(args.input, board, args.out, invert=args.invert, flip=args.flip, report=args.report,
+    work(args.input, board, args.out, invert=args.invert or board.inverted, flip=args.flip, report=args.report,
          max_views=args.max_views, force=args.force, quiet=args.quiet)
     return 0
 

@@ -18,10 +18,11 @@ from .errors import UserError
 
 
 def _check_writable_parent(out: Path, flag: str) -> None:
-    """The nearest existing ancestor of ``out`` must be a folder we can create files in."""
+    """``out``'s folder must exist and take new files: a command creates its output, never a chain of
+    missing folders somewhere a typo pointed it."""
     probe = Path(os.path.abspath(out)).parent
-    while not probe.exists():
-        probe = probe.parent
+    if not probe.exists():
+        raise UserError(f"{flag}{out}: the folder {probe} does not exist: create it first, or choose another path")
     if not probe.is_dir():
         raise UserError(f"{flag}{out}: {probe} is a file, not a folder: choose another path")
     try:
@@ -52,6 +53,21 @@ def check_output_file(out: Path, *, force: bool, flag: str = "--out ") -> None:
     _check_writable_parent(out, flag)
 
 
+_STAGED: dict[Path, Path] = {}      # temporary path -> final path, while a staged output is being written
+
+
+def final_path(path) -> str:
+    """``path`` as it will be once the staged outputs it lies in are in place: what sidecars record and
+    messages print (a command run inside another's staging, as the demo runs them, must not record a
+    temporary folder that is gone a moment later). Paths outside any staging come back as given."""
+    p = Path(os.path.abspath(path))
+    for tmp, final in _STAGED.items():
+        if p == tmp or tmp in p.parents:
+            out = final / p.relative_to(tmp)
+            return str(out) if Path(path).is_absolute() else os.path.relpath(out)
+    return str(path)
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -65,14 +81,16 @@ def staged_dir(out: Path) -> Iterator[Path]:
     On any exception, KeyboardInterrupt included, the temporary folder is deleted and ``out`` is untouched.
     """
     out = Path(out).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     os.chmod(tmp, 0o777 & ~_umask())
+    _STAGED[tmp] = Path(final_path(out))
     try:
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        _STAGED.pop(tmp, None)
     old = None
     if out.exists():
         old = out.parent / f".{out.name}.old-{os.getpid()}"
@@ -86,7 +104,6 @@ def staged_dir(out: Path) -> Iterator[Path]:
 def staged_file(out: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``out``; on success it is renamed onto ``out``."""
     out = Path(out).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.parent, suffix=out.suffix)
     os.close(fd)
     tmp = Path(name)
@@ -113,7 +130,6 @@ def staged_files(outs: list[Path]) -> Iterator[list[Path]]:
     tmps = []
     try:
         for out in outs:
-            out.parent.mkdir(parents=True, exist_ok=True)
             fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.parent, suffix=out.suffix)
             os.close(fd)
             os.chmod(name, 0o666 & ~_umask())

@@ -26,7 +26,7 @@ def _bed(text: str) -> tuple[float, float, float]:
 
 def register(sub) -> None:
     p = sub.add_parser("design", help="design the target: CAD, parts, face sheets, design map",
-                       description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=HELP)
     p.add_argument("--edge-mm", type=float, default=110.0, help="edge length of the body (default 110)")
     p.add_argument("--marker-mm", type=float, default=88.0, help="printed marker side, border included (default 88)")
     p.add_argument("--dictionary", default="ARUCO_MIP_36h12",

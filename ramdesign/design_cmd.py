@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import check_output_dir, staged_dir
+from .atomic import check_output_dir, final_path, staged_dir
 from .config import (FLANGE_BOLT_CLEARANCE_MM, FLANGE_DOWEL_MM, FLANGE_PCD_MM, FLANGE_RECESS_MM,
                      PLA_DENSITY_G_CM3, DesignConfig)
 from .geometry import MARKER_FACES, T_ram_face, dihedral_angles_deg
@@ -236,6 +236,6 @@ def run_design(cfg: DesignConfig, out: Path, *, force: bool = False, quiet: bool
 
         summary["simulation_assets"] = write_assets(cfg, tmp, tmp / "ram.stl")
         (tmp / "design.json").write_text(json.dumps(summary, indent=2) + "\n")
-    _say(f"wrote {out}/: ram.step, ram.stl, parts/ ({len(infos)} parts), faces.pdf ({pages} pages), design.yml, "
+    _say(f"wrote {final_path(out)}/: ram.step, ram.stl, parts/ ({len(infos)} parts), faces.pdf ({pages} pages), design.yml, "
          f"design.json, preview.png, ram.glb, ram.obj, mujoco/ram.xml", quiet)
     return summary

@@ -11,23 +11,31 @@ from functools import lru_cache
 
 from .errors import UserError
 
-# ArUco library name -> OpenCV predefined dictionary name, where the two hold the same codes.
-_ARUCO_LIB_TO_CV = {
-    "ARUCO": "DICT_ARUCO_ORIGINAL",
-    "ARUCO_MIP_36H12": "DICT_ARUCO_MIP_36h12",
-    "TAG16H5": "DICT_APRILTAG_16h5",
-    "TAG25H9": "DICT_APRILTAG_25h9",
-    "TAG36H10": "DICT_APRILTAG_36h10",
-    "TAG36H11": "DICT_APRILTAG_36h11",
+# ArUco library name -> (OpenCV predefined dictionary, quarter turns): the two hold the same codes, ArUco's
+# marker k being OpenCV's marker k turned by that many quarter turns, so that a corner ArUco numbers j is the
+# one OpenCV numbers (j + turns) % 4. Checked by decoding ArUco's own codes (tests/test_dictionaries.py): the
+# AprilTag families are stored turned half way round in ArUco, and ArUco's ARUCO lacks OpenCV's id 1023
+# (symmetric under a half turn).
+_ARUCO_LIB = {
+    "ARUCO": ("DICT_ARUCO_ORIGINAL", 0),
+    "ARUCO_MIP_36H12": ("DICT_ARUCO_MIP_36h12", 0),
+    "TAG16H5": ("DICT_APRILTAG_16h5", 2),
+    "TAG25H9": ("DICT_APRILTAG_25h9", 2),
+    "TAG36H10": ("DICT_APRILTAG_36h10", 2),
+    "TAG36H11": ("DICT_APRILTAG_36h11", 2),
 }
-_CV_TO_ARUCO_LIB = {
-    "DICT_ARUCO_ORIGINAL": "ARUCO",
-    "DICT_ARUCO_MIP_36h12": "ARUCO_MIP_36h12",
-    "DICT_APRILTAG_16h5": "TAG16h5",
-    "DICT_APRILTAG_25h9": "TAG25h9",
-    "DICT_APRILTAG_36h10": "TAG36h10",
-    "DICT_APRILTAG_36h11": "TAG36h11",
-}
+_ARUCO_LIB_TO_CV = {k: v for k, (v, _) in _ARUCO_LIB.items()}
+_CV_TO_ARUCO_LIB = {"DICT_ARUCO_ORIGINAL": "ARUCO", "DICT_ARUCO_MIP_36h12": "ARUCO_MIP_36h12",
+                    "DICT_APRILTAG_16h5": "TAG16h5", "DICT_APRILTAG_25h9": "TAG25h9",
+                    "DICT_APRILTAG_36h10": "TAG36h10", "DICT_APRILTAG_36h11": "TAG36h11"}
+_ARUCO_LIB_IDS = {"DICT_ARUCO_ORIGINAL": 1023}      # ids ArUco's version holds, where fewer than OpenCV's
+
+
+def aruco_turns(name: str) -> int:
+    """Quarter turns between an ArUco library dictionary's markers and OpenCV's (0 for other names)."""
+    return _ARUCO_LIB.get(str(name).strip().upper(), ("", 0))[1]
+
+
 # Codes per dictionary and marker bits, so that validation needs no OpenCV import (kept in step with
 # OpenCV by tests/test_config.py::test_dictionary_table_matches_opencv).
 _SIZES = {
@@ -47,8 +55,10 @@ class MarkerDictionary:
     """A resolved dictionary.
 
     cv_name: OpenCV's attribute name in ``cv2.aruco`` (``DICT_ARUCO_MIP_36h12``).
-    file_name: the name written to ``aruco_bc_dict`` in map files: the ArUco library's name where one
-        exists (so its tools read our maps), else OpenCV's name.
+    file_name: the name written to ``aruco_bc_dict`` in our map files: the ArUco library's name where its
+        markers are OpenCV's as they are (ARUCO_MIP_36h12, ARUCO), else OpenCV's name.
+    aruco_name: the ArUco library's name of the same codes ("" if it has none); ``aruco_turns`` quarter turns
+        relate its markers to OpenCV's (``aruco_turns``); ``aruco_ids`` how many ids it holds.
     marker_bits: data cells per side; a printed marker is ``marker_bits + 2`` modules wide (one-module
         black border each side).
     n_markers: how many ids the dictionary holds (0 .. n_markers - 1).
@@ -58,6 +68,9 @@ class MarkerDictionary:
     file_name: str
     marker_bits: int
     n_markers: int
+    aruco_name: str = ""
+    aruco_turns: int = 0
+    aruco_ids: int = 0
 
     @property
     def modules(self) -> int:
@@ -90,7 +103,11 @@ def resolve_dictionary(name: str) -> MarkerDictionary:
             f"(known: {', '.join(sorted(_SIZES))})"
         )
     bits, n = _SIZES[cv]
-    return MarkerDictionary(cv_name=cv, file_name=_CV_TO_ARUCO_LIB.get(cv, cv), marker_bits=bits, n_markers=n)
+    aruco = _CV_TO_ARUCO_LIB.get(cv, "")
+    turns = aruco_turns(aruco)
+    return MarkerDictionary(cv_name=cv, file_name=aruco if aruco and turns == 0 else cv, marker_bits=bits,
+                            n_markers=n, aruco_name=aruco, aruco_turns=turns,
+                            aruco_ids=_ARUCO_LIB_IDS.get(cv, n) if aruco else 0)
 
 
 def known_dictionaries() -> list[str]:

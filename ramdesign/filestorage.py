@@ -7,19 +7,22 @@ import re
 from .errors import UserError
 
 
-def open_filestorage(text: str, source: str):
-    """Open YAML text with cv2.FileStorage, normalising the ``%YAML 1.x`` header variants it rejects."""
+def open_filestorage(text: str, source: str, expected: str = "an OpenCV YAML file"):
+    """Open YAML text with cv2.FileStorage, normalising the ``%YAML 1.x`` header variants it rejects; UserError
+    naming ``source`` and what it should have been (``expected``) if it does not parse."""
     import cv2
 
     body = re.sub(r"^\s*%YAML[: ]\s*1\.\d+\s*\n", "", text, count=1)
     body = "%YAML:1.0\n" + (body if body.lstrip().startswith("---") else "---\n" + body)
     try:
         fs = cv2.FileStorage(body, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except (cv2.error, SystemError) as e:   # OpenCV's parser raises SystemError on some garbage
+    except cv2.error as e:
         detail = (str(e).strip().splitlines() or ["parse error"])[-1]
-        raise UserError(f"{source}: not a readable OpenCV YAML file ({detail})") from None
+        raise UserError(f"{source} does not parse as YAML ({detail}): give {expected}") from None
+    except SystemError:                      # OpenCV's Python binding on some garbage: no useful detail
+        raise UserError(f"{source} does not parse as YAML: give {expected}") from None
     if not fs.isOpened():
-        raise UserError(f"{source}: not a readable OpenCV YAML file")
+        raise UserError(f"{source} does not parse as YAML: give {expected}")
     return fs
 
 

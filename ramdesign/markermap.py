@@ -85,11 +85,17 @@ class MarkerMap:
 
     # --- files -------------------------------------------------------------------------------------
     def to_yaml(self) -> str:
+        """The MarkerMap YAML; corners numbered as the library that knows ``dictionary`` by that name numbers
+        them (an ArUco AprilTag name: ArUco's numbering, ``_opencv_order`` undoes it on reading)."""
+        from .dictionaries import aruco_turns
+
+        turns = aruco_turns(self.dictionary)
         lines = ["%YAML:1.0", "---", f"aruco_bc_dict: {self.dictionary}",
                  f"aruco_bc_nmarkers: {len(self.corners_m)}", f"aruco_bc_mInfoType: {INFO_TYPE_METERS}",
                  "aruco_bc_markers:"]
         for mid in self.ids:
-            pts = ", ".join("[ " + ", ".join(f"{v:.9g}" for v in p) + " ]" for p in self.corners_m[mid])
+            pts = ", ".join("[ " + ", ".join(f"{v:.9g}" for v in p) + " ]"
+                            for p in np.roll(self.corners_m[mid], -turns, axis=0))
             lines.append(f"   - {{ id: {mid}, corners: [ {pts} ] }}")
         return "\n".join(lines) + "\n"
 
@@ -107,7 +113,7 @@ class MarkerMap:
     def from_yaml(cls, text: str, *, source: str = "<map>") -> "MarkerMap":
         import cv2
 
-        fs = open_filestorage(text, source)
+        fs = open_filestorage(text, source, "a marker map .yml (ram map or ram design writes one)")
         try:
             dict_node = fs.getNode("aruco_bc_dict")
             dictionary = dict_node.string() if not dict_node.empty() else ""
@@ -135,8 +141,32 @@ class MarkerMap:
                     corners[mid] = check_corners(pts, what=f"{source}: marker {mid}")
                 except ValueError as e:
                     raise UserError(str(e)) from None
+            dictionary, corners = _opencv_order(dictionary, corners, source)
             return cls(dictionary=dictionary, corners_m=corners)
         except cv2.error as e:
             raise UserError(f"{source}: unreadable marker map ({str(e).strip().splitlines()[-1]})") from None
         finally:
             fs.release()
+
+
+def _opencv_order(dictionary: str, corners: dict[int, np.ndarray], source: str):
+    """(dictionary, corners) of a map file in OpenCV's terms: an ArUco library name whose markers are OpenCV's
+    turned (its AprilTag families) has its corners renumbered as OpenCV numbers them, and a custom dictionary
+    file (``ram export --format aruco`` writes one beside maps ArUco has no name for) becomes the OpenCV
+    dictionary it holds."""
+    from .dictionaries import aruco_turns, resolve_dictionary
+
+    turns = aruco_turns(dictionary)
+    if turns:
+        return resolve_dictionary(dictionary).cv_name, {i: np.roll(c, turns, axis=0) for i, c in corners.items()}
+    try:
+        resolve_dictionary(dictionary)
+        return dictionary, corners
+    except UserError:
+        pass
+    for path in (Path(source).parent / dictionary, Path(dictionary)):
+        if dictionary and path.is_file():
+            from .aruco_dictionary_file import load
+
+            return load(path).cv_name, corners
+    return dictionary, corners

@@ -67,6 +67,9 @@ def good(tmp_path_factory):
     (bad / "empty.yml").write_text("")
     (bad / "garbage.bin").write_bytes(np.random.default_rng(3).integers(0, 256, 4000, dtype=np.uint8).tobytes())
     (bad / "text.txt").write_text("just some words\nand more words, 1 2 3\n")
+    import cv2
+
+    cv2.imwrite(str(bad / "image.png"), np.full((40, 60, 3), 200, np.uint8))
     return files, bad
 
 
@@ -80,7 +83,7 @@ def _spoil(args: list[str], which, path: str) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("kind", ["missing", "empty", "garbage", "text", "other kind"])
+@pytest.mark.parametrize("kind", ["missing", "empty", "garbage", "text", "image", "other kind"])
 @pytest.mark.parametrize("command", sorted(CASES))
 def test_every_file_argument_fails_cleanly(good, tmp_path, command, kind):
     files, bad = good
@@ -97,11 +100,24 @@ def test_every_file_argument_fails_cleanly(good, tmp_path, command, kind):
             path = str(swap)
         else:
             path = {"missing": str(tmp_path / "nope.yml"), "empty": str(bad / "empty.yml"),
-                    "garbage": str(bad / "garbage.bin"), "text": str(bad / "text.txt")}[kind]
+                    "garbage": str(bad / "garbage.bin"), "text": str(bad / "text.txt"),
+                    "image": str(bad / "image.png")}[kind]
         args = _spoil(good_args, which, path)
         res = subprocess.run([*RAM, command.split("-")[0], *args], capture_output=True, text=True, timeout=120)
         lines = res.stderr.strip().splitlines()
         where = f"{command} {which} <- {kind}: {res.stderr[-600:]}"
         assert res.returncode == 2, where
         assert len(lines) == 1 and "Traceback" not in res.stderr, where
+        assert path in lines[0] and "<class" not in lines[0], where           # names the file, no internals
         assert list(out.iterdir()) == [], where
+
+
+@pytest.mark.parametrize("command", sorted(CASES))
+def test_an_output_in_a_missing_folder_is_refused_not_created(good, tmp_path, command):
+    """A typo in --out must not create a chain of folders: the output's own folder has to exist."""
+    files, _ = good
+    template, _ = CASES[command]
+    args = [a.format(out=tmp_path / "nowhere" / "deeper", **files) for a in template]
+    res = subprocess.run([*RAM, command.split("-")[0], *args], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "does not exist" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "nowhere").exists()

@@ -149,3 +149,34 @@ def test_too_few_views_and_missing_input(tmp_path):
         calibrate_views(views, board, src.size)
     with pytest.raises(UserError, match="not found"):
         open_video(tmp_path / "nothing.mp4")
+
+
+def test_an_existing_board_is_described_and_calibrates_with_its_inversion(tmp_path):
+    """caliscope's 4x5 board (printed white on black, too big for ram board's paper): ram board --describe
+    writes its board.yml with the inversion, and ram calibrate --board takes it with no further flag."""
+    res = subprocess.run([*RAM, "board", "--squares", "4x5", "--square-mm", "54", "--marker-mm", "40.5",
+                          "--dictionary", "DICT_4X4_1000", "--invert", "--out", str(tmp_path / "no_describe")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "--describe" in res.stderr, res.stderr
+    res = subprocess.run([*RAM, "board", "--squares", "4x5", "--square-mm", "54", "--marker-mm", "40.5",
+                          "--dictionary", "DICT_4X4_1000", "--invert", "--describe", "--out", str(tmp_path / "b")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["board.yml"]
+    assert BoardConfig.load(tmp_path / "b" / "board.yml") == BoardConfig(4, 5, 54.0, 40.5, "DICT_4X4_1000",
+                                                                         inverted=True)
+    out = tmp_path / "cam.yml"
+    res = subprocess.run([*RAM, "calibrate", str(DATA / "caliscope" / "cam_0.mp4"), "--board",
+                          str(tmp_path / "b" / "board.yml"), "--out", str(out)], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    from mapper.camera import Camera
+
+    assert Camera.load(out).K[0, 0] == pytest.approx(_reference(0)[0, 0], rel=0.05)
+
+
+def test_a_mirrored_video_names_flip(tmp_path):
+    res = subprocess.run([*RAM, "calibrate", str(DATA / "caliscope" / "cam_1.mp4"), "--squares", "4x5", "--square-mm",
+                          "54", "--marker-mm", "40.5", "--dictionary", "DICT_4X4_1000", "--invert",
+                          "--out", str(tmp_path / "cam.yml")], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "--flip" in res.stderr, res.stderr

@@ -28,9 +28,12 @@ def test_dictionary_spellings(spelling, expected):
     assert resolve_dictionary(spelling).cv_name == expected
 
 
-def test_file_names_use_aruco_library_names():
+def test_file_names_use_aruco_library_names_where_the_markers_are_the_same():
     assert resolve_dictionary("DICT_ARUCO_MIP_36h12").file_name == "ARUCO_MIP_36h12"
-    assert resolve_dictionary("DICT_APRILTAG_36h11").file_name == "TAG36h11"
+    # ArUco stores the AprilTag families turned half way round: our files keep OpenCV's name and numbering,
+    # the ArUco export writes TAG36h11 with the corners renumbered
+    d = resolve_dictionary("DICT_APRILTAG_36h11")
+    assert d.file_name == "DICT_APRILTAG_36h11" and d.aruco_name == "TAG36h11" and d.aruco_turns == 2
     assert resolve_dictionary("DICT_6X6_250").file_name == "DICT_6X6_250"
 
 

@@ -5,8 +5,8 @@ import subprocess
 import sys
 import pytest
 
-
 pytestmark = pytest.mark.slow   # builds CAD, renders video or PDFs
+
 
 def test_demo_runs_the_whole_workflow(tmp_path):
     out = tmp_path / "demo"
@@ -21,3 +21,8 @@ def test_demo_runs_the_whole_workflow(tmp_path):
     for f in ("report.pdf", "summary.txt", "map.yml", "poses.csv", "design/ram.step", "orbit/video.avi",
               "stations/truth.json", "check_report/stations.png", "map_report/map3d.png"):
         assert (out / f).stat().st_size > 0, f
+    # what it prints and records names the outputs where they are, not the staging folder they were made in
+    assert ".tmp-" not in res.stdout + res.stderr, res.stderr
+    for f in out.rglob("*"):
+        if f.suffix in (".json", ".txt", ".yml", ".csv"):
+            assert ".tmp-" not in f.read_text(errors="replace"), f

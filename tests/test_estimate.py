@@ -251,3 +251,27 @@ def test_tcp_columns_with_handeye(stations, tmp_path):
     # base <- cam <- ram <- flange <- tcp, with T_ram_flange = Z^-1 and the TCP 0.1 m along the flange z
     expect = X[:3, 3] + R @ (np.array([0, 0, 0.01]) + np.array([0, 0, 0.1])) + t
     np.testing.assert_allclose([float(r["tcp_x_m"]), float(r["tcp_y_m"]), float(r["tcp_z_m"])], expect, atol=1e-6)
+
+
+def test_silent_successes_say_what_went_wrong(stations, tmp_path):
+    """A map whose markers never appear warns (exit 0, the CSV still written); checking a file with no pose
+    at all is an error that says so."""
+    import cv2
+
+    sim = stations / "sim"
+    other = tmp_path / "other.yml"
+    mm = MarkerMap.load(sim / "truth_map.yml")
+    MarkerMap("DICT_4X4_50", {i: mm.corners_m[i] for i in mm.ids if i < 50}).save(other)
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    ok, fr = cv2.VideoCapture(str(sim / "video.avi")).read()
+    for k in range(3):
+        cv2.imwrite(str(folder / f"f{k}.png"), fr)
+    out = tmp_path / "p.csv"
+    res = subprocess.run([*RAM, "estimate", str(folder), "--map", str(other), "--camera", str(sim / "camera.yml"),
+                          "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and out.exists(), res.stderr
+    assert "warning: none of the map's" in res.stderr and "gave a pose in 3 frames" in res.stderr, res.stderr
+    res = subprocess.run([*RAM, "check", str(out)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "none of its 3 frames has a pose" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1

@@ -335,3 +335,32 @@ def test_a_nearly_planar_scene_keeps_the_calibration():
     res = build_map(dets, cam, MapperConfig(marker_m=0.16, dedupe_px=0.0))
     assert res.intrinsics.mode == "auto" and not res.intrinsics.refine and res.intrinsics.frames_test > 50
     np.testing.assert_array_equal(res.camera.K, cam.K)
+
+
+@pytest.mark.parametrize("keep", [0.2, 0.85])
+def test_a_truncated_video_is_named_an_error_or_a_warning(simulated, tmp_path, keep):
+    """A video cut short: under half its declared frames is an error (exit 2, nothing written), more is a
+    warning; FFmpeg's own complaints do not reach the console."""
+    sim = simulated / "sim"
+    data = (sim / "video.avi").read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[:int(len(data) * keep)])
+    out = tmp_path / "map.yml"
+    res = _run_map(str(cut), "--camera", str(sim / "camera.yml"), "--marker-mm", "88", "--out", str(out))
+    assert "[mjpeg" not in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert "cut.avi ends after" in res.stderr and "of the 80 frames it declares" in res.stderr, res.stderr
+    if keep < 0.5:
+        assert res.returncode == 2 and not out.exists(), res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1
+    else:
+        assert res.returncode == 0 and out.exists() and "warning:" in res.stderr, res.stderr
+
+
+def test_a_marker_size_that_disagrees_with_the_design_is_a_warning(simulated, tmp_path):
+    sim = simulated / "sim"
+    out = tmp_path / "map.yml"
+    res = _run_map(str(sim / "video.avi"), "--camera", str(sim / "camera.yml"), "--design",
+                   str(simulated / "design.yml"), "--marker-mm", "45", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "warning: the map is 0.51" in res.stderr and "--marker-mm (45 mm)" in res.stderr, res.stderr
+    assert abs(json.loads(out.with_suffix(".json").read_text())["against_design"]["scale"] - 45 / 88) < 0.01

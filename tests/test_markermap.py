@@ -42,7 +42,7 @@ def test_header_variants(header):
     (lambda t: t.replace("aruco_bc_mInfoType: 1", "aruco_bc_mInfoType: 0"), "meters"),
     (lambda t: t.split("aruco_bc_markers:")[0] + "aruco_bc_markers: []\n", "no markers"),
     (lambda t: t.replace(", [ 0, 0, 0 ] ]", " ]"), "shape"),
-    (lambda t: "just some words\n", "mInfoType|readable"),
+    (lambda t: "just some words\n", "mInfoType|does not parse"),
 ])
 def test_bad_maps(mutate, match):
     m = MarkerMap("ARUCO_MIP_36h12", {3: np.eye(4, 3)})

@@ -21,7 +21,9 @@ from ramdesign.userfiles import read_text
 
 @dataclass(frozen=True)
 class BoardConfig:
-    """squares_x x squares_y chessboard squares of ``square_mm``; markers of ``marker_mm`` in the white ones."""
+    """squares_x x squares_y chessboard squares of ``square_mm``; markers of ``marker_mm`` in the white ones.
+    ``legacy_pattern``: OpenCV's layout before 4.6 (boards of an even row count differ); ``inverted``: printed
+    white on black (caliscope's boards are)."""
 
     squares_x: int = 7
     squares_y: int = 5
@@ -29,6 +31,7 @@ class BoardConfig:
     marker_mm: float = 22.0
     dictionary: str = "DICT_5X5_100"
     legacy_pattern: bool = False
+    inverted: bool = False
 
     @property
     def dict_info(self) -> MarkerDictionary:
@@ -62,14 +65,15 @@ class BoardConfig:
         return "\n".join(["%YAML:1.0", "---", "board_type: charuco", f"squares_x: {self.squares_x}",
                           f"squares_y: {self.squares_y}", f"square_mm: {self.square_mm:.6g}",
                           f"marker_mm: {self.marker_mm:.6g}", f"dictionary: {self.dict_info.cv_name}",
-                          f"legacy_pattern: {int(self.legacy_pattern)}", ""])
+                          f"legacy_pattern: {int(self.legacy_pattern)}", f"inverted: {int(self.inverted)}", ""])
 
     def save(self, path: Path) -> None:
         write_text(Path(path), self.to_yaml())
 
     @classmethod
     def load(cls, path: Path) -> "BoardConfig":
-        fs = open_filestorage(read_text(path, "board file", "ram board writes one"), str(path))
+        fs = open_filestorage(read_text(path, "board file", "ram board writes one"), str(path),
+                              "a board .yml (ram board writes one)")
         try:
             vals = {}
             for key in ("squares_x", "squares_y", "square_mm", "marker_mm", "dictionary"):
@@ -77,10 +81,10 @@ class BoardConfig:
                 if node.empty():
                     raise UserError(f"{path}: key {key} is missing: not a ram board file")
                 vals[key] = node.string() if key == "dictionary" else node.real()
-            legacy = fs.getNode("legacy_pattern")
+            flags = {key: bool(int(fs.getNode(key).real())) if not fs.getNode(key).empty() else False
+                     for key in ("legacy_pattern", "inverted")}
             return cls(int(vals["squares_x"]), int(vals["squares_y"]), float(vals["square_mm"]),
-                       float(vals["marker_mm"]), vals["dictionary"],
-                       bool(int(legacy.real())) if not legacy.empty() else False).validate()
+                       float(vals["marker_mm"]), vals["dictionary"], **flags).validate()
         finally:
             fs.release()
 

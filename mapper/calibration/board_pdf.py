@@ -22,7 +22,8 @@ def write_board_pdf(cfg: BoardConfig, path: Path, paper_mm: tuple[float, float])
         pw, ph = ph, pw
     margin = 10.0
     if bw > pw - 2 * margin or bh > ph - 2 * margin - 20:
-        raise UserError(f"the {bw:g} x {bh:g} mm board does not fit on the paper: use fewer or smaller squares")
+        raise UserError(f"the {bw:g} x {bh:g} mm board does not fit on the paper: use fewer or smaller squares "
+                        "(or, for a board printed already, ram board --describe)")
     c = canvas.Canvas(str(path), pagesize=(pw * MM, ph * MM), invariant=1)
     c.setViewerPreference("PrintScaling", "None")
     c.setTitle("ChArUco calibration board")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ramdesign.atomic import check_output_dir, check_output_file, staged_dir, staged_files
+from ramdesign.atomic import check_output_dir, check_output_file, final_path, staged_dir, staged_files
 from ramdesign.config import PAPER_MM
 from ramdesign.errors import UserError
 from ramdesign.provenance import provenance
@@ -19,14 +19,19 @@ from mapper.calibration.calibrate import calibrate_views, choose_views, detect_v
 from mapper.detection.video import open_video
 
 
-def run_board(cfg: BoardConfig, paper: str, out: Path, *, force: bool = False, quiet: bool = False) -> None:
+def run_board(cfg: BoardConfig, paper: str, out: Path, *, force: bool = False, quiet: bool = False,
+              describe: bool = False) -> None:
+    """Write board.pdf and board.yml into ``out``; ``describe``: only board.yml, for a board that exists
+    already (printed by another tool, of any size), so ``ram calibrate --board`` takes it."""
     cfg.validate()
     check_output_dir(Path(out), force=force)
     with staged_dir(Path(out)) as tmp:
-        write_board_pdf(cfg, tmp / "board.pdf", PAPER_MM[paper.upper()])
+        if not describe:
+            write_board_pdf(cfg, tmp / "board.pdf", PAPER_MM[paper.upper()])
         cfg.save(tmp / "board.yml")
     if not quiet:
-        print(f"wrote {out}/: board.pdf (print at actual size, check the 100 mm bar), board.yml", file=sys.stderr)
+        what = "board.yml" if describe else "board.pdf (print at actual size, check the 100 mm bar), board.yml"
+        print(f"wrote {final_path(out)}/: {what}", file=sys.stderr)
 
 
 def coverage_picture(cal, size: tuple[int, int]) -> np.ndarray:
@@ -70,16 +75,20 @@ def run_calibrate(input_spec: str, board: BoardConfig, out: Path, *, invert: boo
     if report is not None:
         check_output_dir(Path(report), force=force, flag="--report ")
     views, marker_frames = detect_views(source, board, invert=invert, flip=flip, progress=not quiet)
+    damaged = source.check_complete()
+    if damaged:
+        print(damaged, file=sys.stderr, flush=True)
     if not views:
         if marker_frames:
             raise UserError(f"markers of {board.dict_info.cv_name} were seen in {marker_frames} frames but no "
                             f"{board.squares_x}x{board.squares_y} ChArUco corners: check --squares, "
-                            "--legacy-pattern and the marker size against the printed board")
-        raise UserError(f"no ChArUco board found in {input_spec}: check --dictionary, and --invert for a board "
-                        "printed white-on-black")
+                            "--legacy-pattern and the marker size against the printed board, and --flip for a "
+                            "mirrored video (a webcam's preview image)")
+        raise UserError(f"no ChArUco board found in {input_spec}: check --dictionary, --invert for a board "
+                        "printed white-on-black, and --flip for a mirrored video")
     chosen = choose_views(views, source.size, max_views)
     cal = calibrate_views(chosen, board, source.size)
-    summary = {"provenance": provenance(), "input": str(input_spec), "board": board.to_yaml().splitlines()[2:], "image_size": list(source.size),
+    summary = {"provenance": provenance(), "input": final_path(input_spec), "board": board.to_yaml().splitlines()[2:], "image_size": list(source.size),
                "rms_px": cal.rms_px, "camera_matrix": cal.camera.K.tolist(),
                "distortion_coefficients": cal.camera.dist.tolist(), "std_dev": cal.std_intrinsics,
                "views_found": len(views), "views_used": cal.views, "views_dropped": cal.views_dropped,
@@ -92,7 +101,7 @@ def run_calibrate(input_spec: str, board: BoardConfig, out: Path, *, invert: boo
                 cv2.imwrite(str(rtmp / "coverage.png"), coverage_picture(cal, source.size))
     if not quiet:
         K = cal.camera.K
-        print(f"wrote {out}: fx {K[0, 0]:.2f} +- {cal.std_intrinsics['fx']:.2f}, fy {K[1, 1]:.2f}, cx {K[0, 2]:.2f}, "
+        print(f"wrote {final_path(out)}: fx {K[0, 0]:.2f} +- {cal.std_intrinsics['fx']:.2f}, fy {K[1, 1]:.2f}, cx {K[0, 2]:.2f}, "
               f"cy {K[1, 2]:.2f}, RMS {cal.rms_px:.3f} px from {len(cal.views)} of {len(views)} views",
               file=sys.stderr)
         for w in cal.warnings:

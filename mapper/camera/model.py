@@ -77,7 +77,7 @@ class Camera:
     def check_image_size(self, size: tuple[int, int], *, camera_file, input_name: str = "the input") -> None:
         """UserError unless images of ``size`` (width, height) are this camera's."""
         if tuple(size) != (self.width, self.height):
-            raise UserError(f"{camera_file} is for {self.width}x{self.height} images but {input_name} is "
+            raise UserError(f"{camera_file} is for {self.width}x{self.height} images but {input_name} has "
                             f"{size[0]}x{size[1]}: use the camera file of this camera and resolution")
 
     # --- files -------------------------------------------------------------------------------------
@@ -95,7 +95,7 @@ class Camera:
 
     @classmethod
     def from_yaml(cls, text: str, *, source: str = "<camera>") -> "Camera":
-        fs = open_filestorage(text, source)
+        fs = open_filestorage(text, source, "a camera .yml (ram calibrate writes one)")
         try:
             vals = {}
             for key in ("image_width", "image_height", "camera_matrix", "distortion_coefficients"):

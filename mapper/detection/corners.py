@@ -62,11 +62,15 @@ SETTLE_PREDICTED_PX = 0.15   # predicted corners: one pass when it moves them le
 MAX_PASSES = 4
 MAX_MOVE_MODULES = 1.0     # a refinement this far from where it started has latched onto something else
 _SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+SIGMA_FLOOR_PX = 0.015      # added (per axis, in quadrature) to every refined corner's fitted sigma: a camera's
+                             # processing (demosaicing, sharpening, JPEG blocks) leaves errors correlated along an
+                             # edge that do not average down over its pixels. The fitted sigma alone covered 90 %
+                             # of webcam corners at 2 sigma, 95 % with the floor (the linear sensor: 95 -> 99.6 %)
 DETECTOR_SIGMA_PX = 0.3      # the noise of a detector's (OpenCV's sub-pixel) corners, for markers not refined:
                              # they are 0.2-0.6 px off on a linear sensor, more through a tone curve
 REASON_SMALL, REASON_BORDER, REASON_FIT = 1, 2, 3
 REASONS = {REASON_SMALL: f"modules under {MIN_MODULE_PX:g} px", REASON_BORDER: "cut by the image border",
-           REASON_FIT: "edges that would not fit one marker (blur, glare, occlusion, a grazing view)"}
+           REASON_FIT: "edges that would not fit one marker: blur, glare, occlusion, a grazing view"}
 
 
 @dataclass(frozen=True)
@@ -233,6 +237,7 @@ class EdgeRefiner:
                 ok &= ~far
                 out[far] = corners[far]
         reason[tried & ~ok] = REASON_FIT
+        cov = cov + SIGMA_FLOOR_PX ** 2 * np.eye(2)
         return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
                           np.where(ok, chi2, 0.0), passes, reason, mods)
 

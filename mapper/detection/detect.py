@@ -80,7 +80,7 @@ def account(dets: list[FrameDetections]) -> dict:
 
 def describe_account(a: dict) -> str:
     """One line of ``account``."""
-    parts = [f"{a['detections']} detections of {a['markers']} markers, {a['refined']} refined"]
+    parts = [f"{a['detections']} detections of {a['markers']} markers: {a['refined']} refined"]
     for why, k in a["unrefined"].items():
         extra = ""
         if why.startswith("modules") and "unrefined_module_px" in a:
@@ -92,12 +92,19 @@ def describe_account(a: dict) -> str:
     return ", ".join(parts)
 
 
-def make_detector(dictionary: MarkerDictionary):
-    """OpenCV's ArUco detector with sub-pixel corners: the first guess every refinement starts from."""
+DETECTOR_CORNERS = ("subpix", "apriltag", "contour", "none")
+
+
+def make_detector(dictionary: MarkerDictionary, corners: str = "subpix"):
+    """OpenCV's ArUco detector with its sub-pixel corners (``corners``: its corner refinement method, one of
+    DETECTOR_CORNERS): the first guess every refinement starts from. The other methods are there for the
+    baselines (APRILTAG is what a competent user of OpenCV picks for offline mapping)."""
     import cv2
 
+    methods = {"subpix": cv2.aruco.CORNER_REFINE_SUBPIX, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
+               "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "none": cv2.aruco.CORNER_REFINE_NONE}
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementMethod = methods[corners]
     return cv2.aruco.ArucoDetector(dictionary.cv_dictionary(), params)
 
 
@@ -122,9 +129,9 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
 
 def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,
                valid_ids: set[int] | None = None, refine: bool = True, progress: bool = True,
-               refiner: EdgeRefiner | None = None) -> list[FrameDetections]:
+               refiner: EdgeRefiner | None = None, detector_corners: str = "subpix") -> list[FrameDetections]:
     """Detect and refine markers in every frame of ``source``, in frame order, on ``workers`` threads
-    (default: every core, at most 8).
+    (default: every core, at most 8); ``detector_corners``: OpenCV's corner method (``make_detector``).
 
     Threads, not processes: OpenCV's detector and the compiled refinement kernels release the GIL, so the
     threads run in parallel, while frames stay in this process's memory (no pipes to fill, no copies) and
@@ -143,18 +150,19 @@ def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary
     bar = progress_bar(total=source.count, desc="detecting", enabled=progress)
     try:
         if workers == 1:
-            det = make_detector(dictionary)
+            det = make_detector(dictionary, detector_corners)
             out = []
             for k, g in source:
                 out.append(detect_one(k, g, det, refiner, valid_ids))
                 bar.update(1)
             return out
-        return _detect_threaded(source, dictionary, refiner, valid_ids, workers, bar)
+        return _detect_threaded(source, dictionary, refiner, valid_ids, workers, bar, detector_corners)
     finally:
         bar.close()
 
 
-def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar) -> list[FrameDetections]:
+def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar,
+                     detector_corners: str) -> list[FrameDetections]:
     """``detect_all`` on worker threads fed from a bounded queue; results put back in frame order."""
     import queue
     import threading
@@ -164,7 +172,7 @@ def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar) 
     stop = threading.Event()
 
     def work():
-        det = make_detector(dictionary)
+        det = make_detector(dictionary, detector_corners)
         while not stop.is_set():
             try:
                 item = todo.get(timeout=0.05)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ramdesign.atomic import check_output_file, staged_file
+from ramdesign.atomic import check_output_file, final_path, staged_file
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.provenance import provenance
 
@@ -39,7 +39,7 @@ def detections_json(dets, dictionary_name: str, camera_path: Path) -> dict:
             markers[str(int(mid))] = {"corners_px": np.round(d.corners[i], 5).tolist(), "refined": bool(d.refined[i]),
                                       "sigma_px": round(s, 5)}
         frames.append({"frame": int(d.frame), "markers": markers})
-    return {"units": "px", "dictionary": dictionary_name, "camera": str(camera_path), "provenance": provenance(),
+    return {"units": "px", "dictionary": dictionary_name, "camera": final_path(camera_path), "provenance": provenance(),
             "detections": account(dets), "frames": frames}
 
 
@@ -49,13 +49,16 @@ def run_detect(input_spec: str, camera_path: Path, dictionary: str, out: Path, *
     d = resolve_dictionary(dictionary)
     camera = Camera.load(camera_path)
     source = open_video(input_spec)
-    camera.check_image_size(source.size, camera_file=camera_path)
+    camera.check_image_size(source.size, camera_file=camera_path, input_name=f"{input_spec}")
     out = Path(out)
     check_output_file(out, force=force)
     dets = detect_all(source, camera, d, workers=workers, refine=refine, progress=not quiet)
+    damaged = source.check_complete()
+    if damaged:
+        print(damaged, file=sys.stderr, flush=True)
     doc = detections_json(dets, d.file_name, camera_path)
     with staged_file(out) as tmp:
         tmp.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
     if not quiet:
-        print(f"wrote {out}: {len(dets)} frames; {describe_account(doc['detections'])}", file=sys.stderr)
+        print(f"wrote {final_path(out)}: {len(dets)} frames; {describe_account(doc['detections'])}", file=sys.stderr)
     return doc

@@ -42,6 +42,19 @@ class VideoSource:
     count: int
     video: str | None = None
     images: list[str] | None = None
+    decoded: int = 0          # frames the last full pass decoded
+
+    def check_complete(self) -> str | None:
+        """After a full pass: None if the video held the frames it declares, else a warning to print; a
+        UserError if it ended before half of them (a damaged file: the result would mislead). Containers'
+        counts can be a frame or two off, so shortfalls of up to 2 frames or 1 % pass."""
+        if self.video is None or self.decoded >= self.count - max(2, self.count // 100):
+            return None
+        what = f"{self.video} ends after {self.decoded} of the {self.count} frames it declares (truncated or damaged?)"
+        if self.decoded < self.count / 2:
+            raise UserError(f"{what}: copy it again, or cut it to its readable part "
+                            f"(ffmpeg -i {Path(self.video).name} -c copy fixed.avi)")
+        return f"warning: {what}; the result uses those {self.decoded}"
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
         depth = max(2, min(512, PREFETCH_BYTES // max(self.size[0] * self.size[1], 1)))
@@ -51,8 +64,11 @@ class VideoSource:
         """The frames in order, decoded in the calling thread."""
         import cv2
 
+        self.decoded = 0
         if self.video is not None:
-            yield from _video_frames(self.video)
+            for item in _video_frames(self.video):
+                self.decoded += 1
+                yield item
         else:
             for k, path in enumerate(self.images or []):
                 img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
@@ -208,7 +224,8 @@ def _image_source(files: list[str], description: str) -> VideoSource:
 
 
 class LiveSource:
-    """A camera by index or device path; frames until it stops or Ctrl-C."""
+    """A camera by index or device path; frames until it stops (or the command is interrupted: ``ram estimate
+    --out -`` streams its rows as they come, ``--max-frames`` ends a recording)."""
 
     def __init__(self, spec: str):
         import cv2
@@ -228,12 +245,15 @@ class LiveSource:
         import cv2
 
         frame, k = self.first, 0
-        while frame is not None:
-            yield k, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-            k += 1
-            ok, frame = self.cap.read()
-            if not ok:
-                break
+        try:
+            while frame is not None:
+                yield k, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+                k += 1
+                ok, frame = self.cap.read()
+                if not ok:
+                    break
+        finally:
+            self.cap.release()        # the device is free again however the run ends
 
 
 def open_input(spec: str):

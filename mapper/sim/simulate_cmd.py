@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ramdesign.atomic import check_output_dir, staged_dir
+from ramdesign.atomic import check_output_dir, final_path, staged_dir
 from ramdesign.errors import UserError
 from ramdesign.provenance import provenance
 
@@ -90,6 +90,6 @@ def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Pa
         cv2.imwrite(str(tmp / "preview.png"), contact_sheet(tmp / "video.avi"))
     if not quiet:
         seen = np.mean([len(f["corners_px"]) for f in frames])
-        print(f"wrote {out}/: video.avi ({len(frames)} frames, {seen:.1f} markers visible per frame, camera "
+        print(f"wrote {final_path(out)}/: video.avi ({len(frames)} frames, {seen:.1f} markers visible per frame, camera "
               f"{sim.processing.describe()}), camera.yml, truth.json, truth_map.yml, preview.png", file=sys.stderr)
     return truth

@@ -74,6 +74,7 @@ class TargetModel:
         dj = design_yml.with_name("design.json")
         if not design_yml.is_file():
             raise UserError(f"design map {design_yml} not found: give the design.yml that ram design wrote")
+        mm = MarkerMap.load(design_yml)          # first: a file of another kind is named as such
         if not dj.is_file():
             raise UserError(f"{dj} not found: the simulator needs the design.json that ram design writes beside "
                             f"{design_yml.name}")
@@ -83,7 +84,7 @@ class TargetModel:
             cfg = DesignConfig(**params).validate()
         except (ValueError, KeyError, TypeError) as e:
             raise UserError(f"{dj}: not a ram design summary ({e})") from None
-        return cls.from_map(cfg, MarkerMap.load(design_yml))
+        return cls.from_map(cfg, mm)
 
     @classmethod
     def from_map(cls, cfg: DesignConfig, mm: MarkerMap) -> "TargetModel":

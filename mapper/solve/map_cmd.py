@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ramdesign.atomic import check_output_dir, check_output_file, staged_dir, staged_files
+from ramdesign.atomic import check_output_dir, check_output_file, final_path, staged_dir, staged_files
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
@@ -36,6 +36,21 @@ def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
     return out
 
 
+DESIGN_SCALE_TOLERANCE = 0.01     # a print scaled by more than this (or the wrong --marker-mm) is worth a warning
+
+
+def against_design(mapped: MarkerMap, design: MarkerMap) -> dict:
+    """How the map compares with the design as a whole: its size over the design's
+    (1 for a target printed to scale and mapped with its true marker size) and the RMS distance (mm) of its
+    corners from the design's after the rigid alignment."""
+    common = [i for i in mapped.ids if i in design.corners_m]
+    a = np.vstack([mapped.corners_m[i] for i in common])
+    b = np.vstack([design.corners_m[i] for i in common])
+    a0, b0 = a - a.mean(axis=0), b - b.mean(axis=0)
+    return {"scale": float(np.sqrt(np.sum(a0 ** 2) / np.sum(b0 ** 2))),
+            "rms_mm": float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) * 1000), "markers": len(common)}
+
+
 def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, dictionary: str, *, out: Path,
             design: Path | None = None, intrinsics: str = "auto", report: Path | None = None,
             force: bool = False, quiet: bool = False, verbose: bool = False, workers: int | None = None,
@@ -53,9 +68,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     if not (math.isfinite(marker_mm) and marker_mm > 0):
         raise UserError(f"--marker-mm must be a positive size in mm, got {marker_mm:g}")
     source = open_video(input_spec)
-    if source.size != (camera.width, camera.height):
-        raise UserError(f"{camera_path} is for {camera.width}x{camera.height} images but the input is "
-                        f"{source.size[0]}x{source.size[1]}: use the camera file of this camera and resolution")
+    camera.check_image_size(source.size, camera_file=camera_path, input_name=f"{input_spec}")
     out = Path(out)
     check_output_file(out, force=force)
     sidecar = out.with_suffix(".json")
@@ -71,6 +84,9 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, refine=refine)
     if len(dets) == 0:
         raise UserError(f"{input_spec}: no frame could be read")
+    damaged = source.check_complete()
+    if damaged:
+        print(damaged, file=sys.stderr, flush=True)
     detected = account(dets)
     if not quiet:
         print(describe_account(detected), file=sys.stderr, flush=True)
@@ -96,12 +112,20 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                               np.vstack([design_map.corners_m[i] for i in common]))
         frame_name = "RAM (aligned to the design by the marker corners)"
     mm = MarkerMap(mm.dictionary, {i: c @ T_out_map[:3, :3].T + T_out_map[:3, 3] for i, c in mm.corners_m.items()})
+    design_check = None
     if design_map is not None:
         devs = deviations(mm, design_map)
+        design_check = against_design(mm, design_map)
     refined = res.intrinsics.refine
     summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map, refined)
+    if design_check is not None:
+        summary["against_design"] = design_check
+        if abs(design_check["scale"] - 1) > DESIGN_SCALE_TOLERANCE:
+            print(f"warning: the map is {design_check['scale']:.3f} times the size of --design {design} "
+                  f"({design_check['rms_mm']:.1f} mm RMS apart): is --marker-mm ({marker_mm:g} mm) the printed "
+                  "marker side, and is it this target's design?", file=sys.stderr, flush=True)
     summary["detections"] = detected
-    summary["intrinsics"] = res.intrinsics.to_json() | ({"camera_file": str(cam_out)} if refined else {})
+    summary["intrinsics"] = res.intrinsics.to_json() | ({"camera_file": final_path(cam_out)} if refined else {})
     with staged_files([out, sidecar] + ([cam_out] if refined else [])) as tmps:
         tmps[0].write_text(mm.to_yaml())
         tmps[1].write_text(json.dumps(summary, indent=2) + "\n")
@@ -116,9 +140,9 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                     "residuals": rep.residual_figure(res.residuals_px, res.marker_rms_px),
                     "covisibility": rep.covisibility_figure(sorted(res.poses), res.covisible)})
     if not quiet:
-        print(res.intrinsics.describe() + (f"; wrote {cam_out}" if refined else ""), file=sys.stderr)
+        print(res.intrinsics.describe() + (f"; wrote {final_path(cam_out)}" if refined else ""), file=sys.stderr)
         worst = max(res.marker_rms_px.values())
-        print(f"wrote {out}: {len(mm.ids)} markers from {len(res.frames_used)} of {res.frames_read} frames, "
+        print(f"wrote {final_path(out)}: {len(mm.ids)} markers from {len(res.frames_used)} of {res.frames_read} frames, "
               f"residual {res.sigma_px:.4f} px per axis (worst marker {worst:.4f} px RMS), "
               f"{len(res.rejected)} observations rejected", file=sys.stderr)
     return summary
@@ -137,7 +161,7 @@ def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, d
         if devs is not None and m in devs:
             markers[str(m)]["as_built_deviation"] = devs[m]
     return {
-        "provenance": provenance(), "input": str(input_spec), "frame": frame_name, "marker_mm": marker_mm, "units": "m",
+        "provenance": provenance(), "input": final_path(input_spec), "frame": frame_name, "marker_mm": marker_mm, "units": "m",
         "frames_read": res.frames_read, "frames_used": len(res.frames_used), "observations": res.n_observations,
         "residual_sigma_px": res.sigma_px, "iterations": res.iterations,
         "rejected_observations": [{"frame": f, "marker": m, "rms_px": r} for f, m, r in res.rejected],

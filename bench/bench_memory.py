@@ -1,0 +1,88 @@
+"""Memory benchmark: peak resident memory of ``ram map`` and ``ram estimate`` on 450, 2000 and 10000 frames.
+
+Long videos are the 450-frame webcam orbit played over and over (re-encoded as MJPG, as a webcam records), so
+only the length changes. Peak RSS is the kernel's figure for the command's process (``wait4``), threads and
+all. What may grow with length: the per-frame detections (a few hundred bytes a marker) and the poses the
+bundle adjustment solves for; frames themselves are decoded ahead into a bounded queue and dropped.
+
+    python bench/bench_memory.py [--lengths 450,2000,10000] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import OUT, RAM, orbit  # noqa: E402
+
+
+def long_video(n: int) -> Path:
+    """The webcam orbit looped to ``n`` frames (cached)."""
+    import cv2
+
+    src = orbit("webcam") / "video.avi"
+    if n <= 450:
+        return src
+    path = OUT / f"orbit_loop_{n}.avi"
+    if path.exists():
+        return path
+    cap = cv2.VideoCapture(str(src))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    tmp = path.with_suffix(".tmp.avi")
+    w = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"MJPG"), 30, (frames[0].shape[1], frames[0].shape[0]))
+    for k in range(n):
+        w.write(frames[k % len(frames)])
+    w.release()
+    os.replace(tmp, path)
+    return path
+
+
+def peak_rss_mib(argv: list[str]) -> tuple[float, float]:
+    """(peak RSS in MiB, seconds) of one command run to completion."""
+    t = time.perf_counter()
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.read().decode(errors="replace")
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(argv)} failed: {err[-500:]}")
+    return usage.ru_maxrss / 1024, time.perf_counter() - t
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--lengths", default="450,2000,10000")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    sim = orbit("webcam")
+    res = {}
+    for n in [int(x) for x in args.lengths.split(",")]:
+        video = long_video(n)
+        m = OUT / f"memory_map_{n}.yml"
+        rss_map, t_map = peak_rss_mib([*RAM, "map", str(video), "--camera", str(sim / "camera.yml"),
+                                       "--marker-mm", "88", "--out", str(m), "--force", "--quiet"])
+        rss_est, t_est = peak_rss_mib([*RAM, "estimate", str(video), "--map", str(sim / "truth_map.yml"),
+                                       "--camera", str(sim / "camera.yml"), "--out", str(OUT / f"memory_poses_{n}.csv"),
+                                       "--force", "--quiet"])
+        res[n] = {"map_peak_rss_mib": rss_map, "map_s": t_map, "estimate_peak_rss_mib": rss_est,
+                  "estimate_s": t_est}
+        print(f"{n:6d} frames: map {rss_map:.0f} MiB ({t_map:.1f} s), estimate {rss_est:.0f} MiB ({t_est:.1f} s)",
+              file=sys.stderr, flush=True)
+    print(json.dumps(res, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

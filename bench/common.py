@@ -1,0 +1,84 @@
+"""What the benchmarks share: the camera profiles they run on, and the cached designs and simulated videos.
+
+Every corner, map and tracking figure is measured on each of CAMERA_RUNS: the linear sensor (the renderer's
+own pixels, which no real camera delivers), the named webcam, phone and filmic profiles, and two cameras drawn
+at random (seeds 21 and 22: tone curve, demosaicing, sharpening and compression nobody tuned for). The same
+seed drives the orbit video a map is made from and the station video it tracks, so both see one camera.
+Videos are cached in outputs/bench/, keyed by their name.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "outputs" / "bench"
+RAM = [sys.executable, "-m", "estimator.main"]
+
+# name: (camera profile, seed)
+CAMERA_RUNS = {"linear": ("linear", 0), "webcam": ("webcam", 0), "phone": ("phone", 0), "filmic": ("filmic", 0),
+               "random 21": ("random", 21), "random 22": ("random", 22)}
+
+
+def slug(name: str) -> str:
+    return name.replace(" ", "")
+
+
+def design(name: str = "default", kwargs: dict | None = None) -> Path:
+    """design.yml (and design.json) of a design, made once."""
+    from ramdesign.config import DesignConfig
+    from ramdesign.design_cmd import design_summary
+
+    d = OUT / f"design_{name}"
+    if not (d / "design.json").exists():
+        d.mkdir(parents=True, exist_ok=True)
+        cfg = DesignConfig(**(kwargs or {})).validate()
+        cfg.design_map().save(d / "design.yml")
+        (d / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    return d / "design.yml"
+
+
+def simulate(name: str, design_yml: Path, args: list[str]) -> Path:
+    """The directory of ``ram simulate`` with ``args``, made once (truth.json marks it complete)."""
+    sim = OUT / f"sim_{name}"
+    if not (sim / "truth.json").exists():
+        print(f"   simulating {name}", file=sys.stderr, flush=True)
+        subprocess.run([*RAM, "simulate", "--design", str(design_yml), *args, "--out", str(sim), "--force",
+                        "--quiet"], check=True)
+    return sim
+
+
+def camera_args(run: str) -> list[str]:
+    profile, seed = CAMERA_RUNS[run]
+    return ["--camera-profile", profile, "--seed", str(seed)]
+
+
+def orbit(run: str) -> Path:
+    """The 450-frame orbit of the default target (fabricated with --target-seed 0) through camera ``run``."""
+    return simulate(f"orbit450_{slug(run)}", design(), ["--trajectory", "orbit", "--frames", "450",
+                                                        "--target-seed", "0", *camera_args(run)])
+
+
+def stations(run: str) -> Path:
+    """Five static stations 1.15-1.91 m, 30 frames each, the same target and camera as ``orbit(run)``."""
+    return simulate(f"stations5x30_{slug(run)}", design(), ["--trajectory", "stations", "--frames", "150",
+                                                            "--target-seed", "0", *camera_args(run)])
+
+
+def runs_arg(value: str | None) -> list[str]:
+    """--cameras a,b,...: a subset of CAMERA_RUNS (all by default)."""
+    if not value:
+        return list(CAMERA_RUNS)
+    names = [v.strip() for v in value.split(",")]
+    bad = [n for n in names if n not in CAMERA_RUNS]
+    if bad:
+        raise SystemExit(f"unknown camera run {bad[0]!r}: choose from {', '.join(CAMERA_RUNS)}")
+    return names
+
+
+def mapped(run: str) -> Path:
+    """The map ``bench_map.py`` measured from ``orbit(run)``."""
+    return OUT / f"map_orbit450_{slug(run)}.yml"
