@@ -4,8 +4,9 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 SUDO   := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
-# Debian packages the tests need: pdftoppm (PDF -> pixels) and PrusaSlicer's command line.
-DEBS   := poppler-utils prusa-slicer
+# Debian packages the tests need: pdftoppm (PDF -> pixels), PrusaSlicer's command line and chromium (the
+# browser tests of ram view, driven by playwright).
+DEBS   := poppler-utils prusa-slicer chromium
 
 .PHONY: demo test test-fast debs clean bench pyc
 
@@ -16,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 debs:
-	@if ! command -v pdftoppm >/dev/null || ! command -v prusa-slicer >/dev/null; then \
+	@if ! command -v pdftoppm >/dev/null || ! command -v prusa-slicer >/dev/null || ! command -v chromium >/dev/null; then \
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(DEBS) >/dev/null; \
 	fi
 

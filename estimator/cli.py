@@ -1,4 +1,4 @@
-"""``ram estimate``, ``ram check``, ``ram handeye``, ``ram export`` arguments (parsing imports nothing heavy)."""
+"""``ram estimate``, ``ram check``, ``ram handeye``, ``ram export``, ``ram view`` arguments (parsing imports nothing heavy)."""
 
 from __future__ import annotations
 
@@ -72,6 +72,25 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing --out folder")
     p.set_defaults(run=run_demo)
 
+    p = sub.add_parser("view", help="the design, a map's deviations, stations or a live pose in 3D, in the browser",
+                       description="Serve an interactive 3D page (viser, works offline) of a design.yml or a map "
+                                   "from ram map: the target's mesh, each marker as measured with its deviation "
+                                   "from the design (exaggeration slider, colour legend) and 2-sigma ellipsoid, "
+                                   "the mapping video's cameras, the stations of a poses.csv with their ISO 9283 "
+                                   "RP, or the target tracked live. Click a marker for its figures.")
+    p.add_argument("map", type=Path, help="map .yml from ram map, or the design.yml from ram design")
+    p.add_argument("--design", type=Path, help="design.yml to compare the map with (default: the one the map was "
+                                               "made with, recorded in map.json)")
+    p.add_argument("--poses", type=Path, help="poses.csv from ram estimate: its stations, in the camera frame")
+    p.add_argument("--live", help="track this camera (index or /dev/videoN) or video (played at its frame rate)")
+    p.add_argument("--camera", type=Path, help="with --live: that camera's OpenCV camera file")
+    p.add_argument("--loop", action="store_true", help="with --live and a video: play it again and again")
+    p.add_argument("--port", type=int, default=8080, help="HTTP port (the next free one if taken; 0: any)")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: the whole network)")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser, just print the URL")
+    p.add_argument("--quiet", action="store_true", help="print only the URL")
+    p.set_defaults(run=run_view)
+
     p = sub.add_parser("export", help="a marker map for ArUco, OpenCV, JSON or CSV",
                        description="Write a marker map in a format another estimator reads: an ArUco MarkerMap "
                                    "(with ArUco's dictionary file where ArUco has no name for the dictionary), "
@@ -118,4 +137,12 @@ def run_export(args) -> int:
     from .export import run_export as work
 
     work(args.map, args.format, args.out, force=args.force, quiet=args.quiet)
+    return 0
+
+
+def run_view(args) -> int:
+    from .view.view_cmd import run_view as work
+
+    work(args.map, design=args.design, poses=args.poses, live=args.live, camera=args.camera, port=args.port,
+         host=args.host, no_browser=args.no_browser, loop=args.loop, quiet=args.quiet)
     return 0

@@ -94,9 +94,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ram {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
-        how = "terminated" if isinstance(e, Terminated) else "interrupted"
-        print(f"ram {args.command}: {how}; no output was written", file=sys.stderr)
-        return 143 if isinstance(e, Terminated) else 130
+        return _interrupted(args.command, e)
+    except SystemError as e:
+        # Ctrl-C inside a compiled (numba) kernel surfaces as "returned a result with an exception set"
+        k = _interrupt_in(e)
+        if k is None:
+            raise
+        return _interrupted(args.command, k)
     except ModuleNotFoundError as e:
         if e.name and e.name.split(".")[0] not in ("ramdesign", "mapper", "estimator"):
             print(f"ram {args.command}: error: the Python package {e.name} is missing from this installation: "
@@ -109,6 +113,24 @@ def main(argv: list[str] | None = None) -> int:
 
         traceback.print_exc()
         return 1
+
+
+def _interrupt_in(e: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (or Terminated) an exception was raised over, if any."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def _interrupted(command: str, e: KeyboardInterrupt) -> int:
+    how = "terminated" if isinstance(e, Terminated) else "interrupted"
+    writes = command != "view"          # the viewer only serves; nothing to lose
+    print(f"ram {command}: {how}" + ("; no output was written" if writes else ""), file=sys.stderr)
+    return 143 if isinstance(e, Terminated) else 130
 
 
 def run() -> None:

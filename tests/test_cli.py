@@ -89,3 +89,19 @@ def test_force_replaces_atomically(tmp_path):
     assert res.returncode == 0, res.stderr
     assert not (out / "old.txt").exists() and (out / "design.yml").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_an_interrupt_inside_a_compiled_kernel_is_an_interrupt():
+    """numba turns a Ctrl-C during a kernel into SystemError('... returned a result with an exception set')
+    raised from the KeyboardInterrupt: main must still exit 130 (143 for SIGTERM), not report a crash."""
+    from estimator.main import Terminated, _interrupt_in
+
+    for k in (KeyboardInterrupt(), Terminated()):
+        try:
+            try:
+                raise k
+            except BaseException as inner:
+                raise SystemError("CPUDispatcher returned a result with an exception set") from inner
+        except SystemError as e:
+            assert _interrupt_in(e) is k
+    assert _interrupt_in(SystemError("a real one")) is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -125,6 +126,14 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                   f"({design_check['rms_mm']:.1f} mm RMS apart): is --marker-mm ({marker_mm:g} mm) the printed "
                   "marker side, and is it this target's design?", file=sys.stderr, flush=True)
     summary["detections"] = detected
+    if design is not None:      # relative to the map's folder: the two usually move together (ram view reads it)
+        summary["design"] = os.path.relpath(final_path(Path(design).resolve()),
+                                            Path(final_path(out.resolve())).parent)
+    # the mapping video's camera in the map's frame, for ram view's frustums (rounded: ~30 bytes a number)
+    summary["camera_poses"] = {
+        "frames": sorted(res.frame_poses), "image_size": [res.camera.width, res.camera.height],
+        "camera_matrix": res.camera.K.tolist(),
+        "T_map_cam": [np.round(T_out_map @ invert_T(res.frame_poses[f]), 7).tolist() for f in sorted(res.frame_poses)]}
     summary["intrinsics"] = res.intrinsics.to_json() | ({"camera_file": final_path(cam_out)} if refined else {})
     with staged_files([out, sidecar] + ([cam_out] if refined else [])) as tmps:
         tmps[0].write_text(mm.to_yaml())
