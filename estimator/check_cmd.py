@@ -157,11 +157,9 @@ def _table(out: dict) -> str:
 
 
 def _plots(folder: Path, out: dict, t: np.ndarray, runs: list[np.ndarray]) -> None:
-    import matplotlib
+    from ramdesign.report_pages import pyplot, write_report
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.backends.backend_pdf import PdfPages
+    plt = pyplot()
 
     n = len(runs)
     fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 6.2), squeeze=False)
@@ -179,9 +177,23 @@ def _plots(folder: Path, out: dict, t: np.ndarray, runs: list[np.ndarray]) -> No
             ax.set_ylabel(f"{lb} - mean, mm")
             if row == 0:
                 ax.set_title(f"P{st['station']}: RP {st['repeatability']['RP_mm']:.3f} mm", fontsize=9)
-    fig.suptitle("positions about each station's barycentre (red: RP circle, green: to the truth)", fontsize=9)
+    fig.suptitle("tracked positions about each station's barycentre, mm (red circle: ISO 9283 RP; green: from "
+                 "the barycentre to the truth)", fontsize=9)
     fig.tight_layout()
-    with PdfPages(folder / "check.pdf") as pdf:
-        fig.savefig(folder / "stations.png", dpi=110)
-        pdf.savefig(fig)
-    plt.close(fig)
+    truth = "accuracy" in out["stations"][0]
+    cols = ["station", "frames", "distance\nm", "RP\nmm", "l-bar\nmm", "RP rot deg\n(max axis)"] + \
+        (["AP\nmm", "AP rot\ndeg", "median\nerror mm"] if truth else [])
+    rows = []
+    for st in out["stations"]:
+        rp = st["repeatability"]
+        row = [f"P{st['station']}", st["frames"], f"{st['distance_m']:.3f}", f"{rp['RP_mm']:.4f}",
+               f"{rp['l_bar_mm']:.4f}", f"{max(rp['RP_rot_deg']):.5f}"]
+        if truth:
+            a = st["accuracy"]
+            row += [f"{a['AP_mm']:.4f}", f"{a.get('AP_rot_deg', float('nan')):.5f}", f"{a['per_frame_median_mm']:.4f}"]
+        rows.append(row)
+    note = ("ISO 9283: RP = l-bar + 3 S_l, the mean distance of the positions from their barycentre plus three "
+            "standard deviations of it; RP rot: three standard deviations of the rotation about each axis"
+            + ("; AP: the barycentre's distance from the truth." if truth else "."))
+    title = "ram check: repeatability" + (" and accuracy" if truth else "") + " per station"
+    write_report(folder, "check.pdf", [("stations", fig, (title, cols, rows, note))])

@@ -116,16 +116,16 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
         table = _table(summary)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         (tmp / "summary.txt").write_text(table + "\n")
-        _report_pdf(tmp, table)
+        _report_pdf(tmp, summary)
     print(table)
     _say(f"wrote {out}/ (summary.txt, report.pdf, design/, orbit/, map.yml, stations/, poses.csv) in "
          f"{summary['total_s']:.0f} s")
     return summary
 
 
-def _table(s: dict) -> str:
+def _rows(s: dict) -> list[tuple[str, float, float, str]]:
     m, st = s["map"], s["stations"]
-    rows = [("map RMS error vs truth, mm", m["ours"]["rms_mm"], m["opencv"]["rms_mm"], ".4f"),
+    return [("map RMS error vs truth, mm", m["ours"]["rms_mm"], m["opencv"]["rms_mm"], ".4f"),
             ("map scale error, ppm", m["ours"]["scale_ppm"], m["opencv"]["scale_ppm"], ".0f"),
             ("mapping time, s", m["ours"]["time_s"], m["opencv"]["time_s"], ".1f"),
             ("per-frame position error, median mm", st["ours"]["per_frame_median_mm"],
@@ -136,6 +136,10 @@ def _table(s: dict) -> str:
              ".3f"),
             ("rotation error, median deg", st["ours"]["rotation_median_deg"], st["opencv"]["rotation_median_deg"], ".4f"),
             ("time per frame, ms", st["ours"]["ms_per_frame"], st["opencv"]["ms_per_frame"], ".1f")]
+
+
+def _table(s: dict) -> str:
+    rows = _rows(s)
     w = max(len(r[0]) for r in rows)
     lines = [f"{'':{w}}  {'RAM toolkit':>12}  {'plain OpenCV':>12}"]
     for name, a, b, f in rows:
@@ -143,22 +147,45 @@ def _table(s: dict) -> str:
     return "\n".join(lines)
 
 
-def _report_pdf(folder: Path, table: str) -> None:
-    import matplotlib
+BASELINE = ("The baseline, \"plain OpenCV\", is what a competent user builds from OpenCV alone on the same frames: "
+            "cv2.aruco.ArucoDetector with sub-pixel corner refinement, the same bundle adjustment for the map, and "
+            "SQPnP then Levenberg-Marquardt (cv2.solvePnPRefineLM) on every frame for tracking. The RAM toolkit "
+            "replaces the corners by its tone-invariant edge fit, weights each marker by its measured noise and "
+            "tracks by predicting the markers from the last pose. The video is simulated through a consumer "
+            "webcam's processing (tone curve, demosaicing, sharpening, JPEG), so the truth is exact.")
 
-    matplotlib.use("Agg")
+
+def _report_pdf(folder: Path, summary: dict) -> None:
+    """Two A4 pages: what was run and the figures (a table), then the pictures at a size worth reading."""
+    import textwrap
+
+    from ramdesign.report_pages import A4_IN, pyplot, table
+
+    plt = pyplot()
     import matplotlib.image as mpimg
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_pdf import PdfPages
 
-    fig = plt.figure(figsize=(8.27, 11.69))
-    fig.text(0.06, 0.96, "RAM toolkit demo: design, simulate, map, track, check", fontsize=14, weight="bold")
-    fig.text(0.06, 0.73, table, family="monospace", fontsize=8.5)
-    pics = [("design/preview.png", "the designed target"), ("orbit/preview.png", "simulated mapping video"),
-            ("map_report/map3d.png", "measured map (deviations x20)"), ("check_report/stations.png", "stations")]
-    for k, (p, title) in enumerate(pics):
-        ax = fig.add_axes([0.05 + 0.47 * (k % 2), 0.05 + 0.33 * (1 - k // 2), 0.43, 0.3])
-        ax.imshow(mpimg.imread(str(folder / p)))
-        ax.set_title(title, fontsize=9)
+    def picture(fig, rect, path, title):
+        ax = fig.add_axes(rect)
+        ax.imshow(mpimg.imread(str(folder / path)), interpolation="lanczos")
+        ax.set_title(title, fontsize=9.5, loc="left")
         ax.axis("off")
-    fig.savefig(folder / "report.pdf")
-    plt.close(fig)
+
+    with PdfPages(folder / "report.pdf") as pdf:
+        fig = plt.figure(figsize=A4_IN)
+        fig.text(0.07, 0.955, "RAM toolkit demo: design, simulate, map, track, check", fontsize=14, weight="bold")
+        fig.text(0.07, 0.93, textwrap.fill(BASELINE, 105), fontsize=8.5, va="top")
+        rows = [[name, format(a, f), format(b, f)] for name, a, b, f in _rows(summary)]
+        table(fig.add_axes([0.07, 0.6, 0.86, 0.24]), ["", "RAM toolkit", "plain OpenCV"], rows, fontsize=9,
+              col_widths=[0.56, 0.22, 0.22])
+        picture(fig, [0.05, 0.34, 0.9, 0.27], "orbit/preview.png", "frames of the simulated mapping video")
+        picture(fig, [0.2, 0.03, 0.6, 0.28], "design/preview.png", "the designed target (ram design)")
+        pdf.savefig(fig)
+        plt.close(fig)
+        fig = plt.figure(figsize=A4_IN)
+        picture(fig, [0.04, 0.6, 0.92, 0.36], "map_report/deviation_net.png",
+                "the measured map: each marker's as-built deviation from the design (ram map --design)")
+        picture(fig, [0.04, 0.1, 0.92, 0.46], "check_report/stations.png",
+                "tracking at five static stations (ram estimate, ram check)")
+        pdf.savefig(fig)
+        plt.close(fig)

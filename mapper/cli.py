@@ -75,7 +75,7 @@ def register(sub) -> None:
     p.add_argument("--invert", action="store_true", help="the board is printed white on black (board.yml can say so)")
     p.add_argument("--flip", action="store_true", help="the video is mirrored left-right")
     p.add_argument("--max-views", type=int, default=60, help="diverse views chosen from a long video (default 60)")
-    p.add_argument("--report", type=Path, help="folder for coverage.png")
+    p.add_argument("--report", type=Path, help="folder for coverage.png and calibration.pdf (the camera's figures)")
     p.add_argument("--out", type=Path, required=True, help="camera file to write (.yml, OpenCV's format)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")

@@ -118,6 +118,7 @@ def test_cli_writes_camera_and_report(tmp_path):
     assert side["rms_px"] < 0.3 and len(side["views_used"]) == 4 and side["std_dev"]["fx"] > 0
     assert any("views" in w for w in side["warnings"])          # 4 views: it warns
     assert (tmp_path / "rep" / "coverage.png").stat().st_size > 0
+    assert (tmp_path / "rep" / "calibration.pdf").stat().st_size > 0
 
 
 @pytest.mark.parametrize("args,needle", [

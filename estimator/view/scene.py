@@ -26,7 +26,7 @@ class MarkerView:
     corners_m: np.ndarray
     design_m: np.ndarray | None = None        # (4,3) the design's corners, when a design is known
     observations: int | None = None
-    rms_px: float | None = None
+    rms_px: float | None = None               # weighted RMS residual (map.json's weighted_rms_px)
     sigma_mm: float | None = None             # RMS 1-sigma of its corners, per axis
     cov_mm2: np.ndarray | None = None         # (4,3,3) corner covariances
 
@@ -36,8 +36,9 @@ class MarkerView:
 
     @property
     def normal(self) -> np.ndarray:
-        c = self.corners_m
-        n = np.cross(c[1] - c[0], c[3] - c[0])
+        """Unit outward normal."""
+        c = self.corners_m                      # TL, TR, BR, BL clockwise seen from outside
+        n = np.cross(c[1] - c[0], c[0] - c[3])
         return n / np.linalg.norm(n)
 
     @property
@@ -152,7 +153,8 @@ def _map_scene(path: Path, mm: MarkerMap, design: Path | None) -> ViewScene:
         cov = m.get("corner_covariance_mm2")
         markers.append(MarkerView(i, mm.corners_m[i],
                                   design_m=None if design_map is None else design_map.corners_m.get(i),
-                                  observations=m.get("observations"), rms_px=m.get("reprojection_rms_px"),
+                                  observations=m.get("observations"),
+                                  rms_px=m.get("weighted_rms_px", m.get("reprojection_rms_px")),
                                   sigma_mm=m.get("corner_sigma_mm"),
                                   cov_mm2=None if cov is None else np.asarray(cov, float)))
     cams = [np.asarray(T, float) for T in info.get("camera_poses", {}).get("T_map_cam", [])]

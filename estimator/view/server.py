@@ -56,7 +56,7 @@ def marker_text(m: MarkerView) -> str:
     if m.sigma_mm is not None:
         lines.append(f"2-sigma {2 * m.sigma_mm:.4f} mm per axis")
     if m.rms_px is not None:
-        lines.append(f"residual {m.rms_px:.3f} px RMS over {m.observations} observations")
+        lines.append(f"residual {m.rms_px:.3f} px RMS (weighted) over {m.observations} observations")
     return "  \n".join(lines)
 
 

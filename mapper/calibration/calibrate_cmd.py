@@ -34,30 +34,43 @@ def run_board(cfg: BoardConfig, paper: str, out: Path, *, force: bool = False, q
         print(f"wrote {final_path(out)}/: {what}", file=sys.stderr)
 
 
-def coverage_picture(cal, size: tuple[int, int]) -> np.ndarray:
-    """Where in the image corners were seen (one dot per corner over a 3 x 3 grid), and the per-view error."""
-    import cv2
+def coverage_figure(cal, size: tuple[int, int]):
+    """Where in the image the board's corners were seen (the 3 x 3 grid the coverage warnings use), and
+    each view's reprojection error."""
+    from ramdesign.report_pages import pyplot
 
+    plt = pyplot()
     W, H = size
-    s = 900 / W
-    img = np.full((int(H * s) + 160, 900, 3), 255, np.uint8)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [W / H, 1.1]})
+    c = np.asarray(cal.corners_used)
+    a.scatter(c[:, 0], c[:, 1], s=2, color="tab:blue")
     for k in (1, 2):
-        cv2.line(img, (int(W * s * k / 3), 0), (int(W * s * k / 3), int(H * s)), (200, 200, 200), 1)
-        cv2.line(img, (0, int(H * s * k / 3)), (900, int(H * s * k / 3)), (200, 200, 200), 1)
-    cv2.rectangle(img, (0, 0), (899, int(H * s) - 1), (0, 0, 0), 1)
-    for u, v in cal.corners_used * s:
-        cv2.circle(img, (int(u), int(v)), 2, (200, 80, 0), -1, cv2.LINE_AA)
-    y0 = int(H * s) + 20
-    errs = np.array(cal.per_view_px)
-    if len(errs):
-        bw = max(1, 880 // len(errs))
-        top = max(errs.max(), 1e-6)
-        for k, e in enumerate(errs):
-            h = int(100 * e / top)
-            cv2.rectangle(img, (10 + k * bw, y0 + 110 - h), (10 + k * bw + bw - 1, y0 + 110), (0, 140, 255), -1)
-    cv2.putText(img, f"{len(cal.views)} views, RMS {cal.rms_px:.3f} px; bars: per-view RMS (max {errs.max():.3f} px)",
-                (10, y0 + 135), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    return img
+        a.axvline(W * k / 3, color="0.75", lw=0.8)
+        a.axhline(H * k / 3, color="0.75", lw=0.8)
+    a.set_xlim(-0.5, W - 0.5)
+    a.set_ylim(H - 0.5, -0.5)                        # image rows grow downwards
+    a.set_aspect("equal")
+    a.set_xlabel("u, px")
+    a.set_ylabel("v, px")
+    a.set_title(f"where the board's corners were seen: {len(c)} corners in {len(cal.views)} views\n"
+                "(every ninth of the image should hold some, the corners too)", fontsize=9)
+    errs = np.asarray(cal.per_view_px)
+    b.bar(range(len(errs)), errs, color="tab:orange")
+    b.axhline(cal.rms_px, color="0.4", lw=0.8, ls="--")
+    b.set_xlabel("view (in the order used)")
+    b.set_ylabel("reprojection RMS, px")
+    b.set_title(f"reprojection error per view; dashed: overall RMS {cal.rms_px:.3f} px\n(a view far above it "
+                "is blurred or misdetected)", fontsize=9)
+    b.set_xticks(range(len(errs)))
+    fig.tight_layout()
+    return fig
+
+
+def _intrinsics_rows(cal) -> list[list[str]]:
+    K, d, sd = cal.camera.K, np.ravel(cal.camera.dist), cal.std_intrinsics
+    vals = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
+    vals.update({n: v for n, v in zip(("k1", "k2", "p1", "p2", "k3"), d)})
+    return [[n, f"{v:.5g}", f"{sd[n]:.3g}" if n in sd else "-"] for n, v in vals.items()]
 
 
 def run_calibrate(input_spec: str, board: BoardConfig, out: Path, *, invert: bool = False, flip: bool = False,
@@ -97,8 +110,13 @@ def run_calibrate(input_spec: str, board: BoardConfig, out: Path, *, invert: boo
         cal.camera.save(t_cam)
         t_json.write_text(json.dumps(summary, indent=2) + "\n")
         if report is not None:
+            from ramdesign.report_pages import write_report
+
             with staged_dir(Path(report)) as rtmp:
-                cv2.imwrite(str(rtmp / "coverage.png"), coverage_picture(cal, source.size))
+                write_report(rtmp, "calibration.pdf", [("coverage", coverage_figure(cal, source.size), (
+                    "ram calibrate: the camera and where its views fell", ["parameter", "value", "1-sigma"],
+                    _intrinsics_rows(cal), f"{len(cal.views)} views, RMS {cal.rms_px:.3f} px; focal lengths "
+                                           "and centre in px, distortion unitless (OpenCV's model)."))])
     if not quiet:
         K = cal.camera.K
         print(f"wrote {final_path(out)}: fx {K[0, 0]:.2f} +- {cal.std_intrinsics['fx']:.2f}, fy {K[1, 1]:.2f}, cx {K[0, 2]:.2f}, "

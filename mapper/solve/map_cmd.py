@@ -143,11 +143,18 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         if report is not None:
             from mapper.solve import report as rep
 
+            from ramdesign.report_pages import write_report
+
+            dmap = design_map.corners_m if design_map else None
+            pages = [("map3d", rep.map_figure(mm.corners_m, dmap))]
+            if dmap is not None:
+                pages.append(("deviation_net", rep.net_figure(mm.corners_m, dmap)))
+            pages += [("residuals", rep.residual_figure(res.residuals_px, res.marker_weighted_rms_px, res.marker_obs)),
+                      ("covisibility", rep.covisibility_figure(sorted(res.poses), res.covisible)),
+                      (None, rep.marker_table(mm.corners_m, dmap, res.marker_rms_px, res.marker_weighted_rms_px,
+                                              res.marker_obs, res.corner_sigma_mm()))]
             with staged_dir(Path(report)) as rtmp:
-                rep.write_report(rtmp, {
-                    "map3d": rep.map_figure(mm.corners_m, design_map.corners_m if design_map else None),
-                    "residuals": rep.residual_figure(res.residuals_px, res.marker_rms_px),
-                    "covisibility": rep.covisibility_figure(sorted(res.poses), res.covisible)})
+                write_report(rtmp, "report.pdf", pages)
     if not quiet:
         print(res.intrinsics.describe() + (f"; wrote {final_path(cam_out)}" if refined else ""), file=sys.stderr)
         worst = max(res.marker_rms_px.values())
@@ -165,6 +172,7 @@ def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, d
     for m in mm.ids:
         cov = np.einsum("ij,kjl,ml->kim", R, res.corner_cov_m2[m], R) * 1e6
         markers[str(m)] = {"observations": res.marker_obs[m], "reprojection_rms_px": res.marker_rms_px[m],
+                           "weighted_rms_px": res.marker_weighted_rms_px[m],
                            "corner_sigma_mm": sig[m],
                            "corner_covariance_mm2": cov.tolist()}
         if devs is not None and m in devs:

@@ -71,6 +71,9 @@ class MapResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     frame_poses: dict[int, np.ndarray] = field(default_factory=dict)
     intrinsics: IntrinsicsDecision | None = None
+    # per marker: RMS of its residuals each scaled by its observation's weight, in px of a typical refined
+    # corner (unrefined observations, whose raw residuals are ten times larger, count as what they are)
+    marker_weighted_rms_px: dict[int, float] = field(default_factory=dict)
 
     def marker_map(self, dictionary_name: str, marker_m: float) -> MarkerMap:
         local = marker_corners_local(marker_m)
@@ -129,11 +132,13 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
     corner_cov = uncertainty.corner_covariances(P, cov_g, cfg.marker_m, marker_ids)
     out_poses = {m: _T(P.R_m[i], P.t_m[i]) for i, m in enumerate(marker_ids)}
     cam_out = Camera(camera.width, camera.height, P.K, _dist_back(camera, P.dist)) if decision.refine else camera
-    mrms, mobs = {}, {}
+    mrms, mobs, mwrms = {}, {}, {}
+    scaled = P.scaled_residuals(r)
     for i, m in enumerate(marker_ids):
         sel = P.active & (P.obs_m == i)
         mobs[m] = int(sel.sum())
         mrms[m] = float(np.sqrt(np.mean(norms[sel] ** 2))) if sel.any() else float("nan")
+        mwrms[m] = float(np.sqrt(np.mean(scaled[sel] ** 2))) if sel.any() else float("nan")
     cov = {}
     for f in range(len(used)):
         ms = sorted(marker_ids[j] for j in P.obs_m[(P.obs_f == f) & P.active])
@@ -145,7 +150,7 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
                "covariance_s": time.perf_counter() - t_ba}
     return MapResult(out_poses, root, cam_out, used, len(dets), int(P.active.sum()), rejected, mrms, mobs,
                      corner_cov, float(np.sqrt(sigma2 / 2.0)), total_it, norms[P.active].ravel(), cov, timings,
-                     fposes, decision)
+                     fposes, decision, mwrms)
 
 
 def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
