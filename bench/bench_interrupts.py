@@ -36,12 +36,12 @@ def commands(out: Path) -> dict[str, tuple[list[str], list[Path]]]:
     sim = orbit("webcam")
     return {
         "map": ([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"), "--marker-mm", "88",
-                 "--out", str(out / "map.yml"), "--report", str(out / "report")],
-                [out / "map.yml", out / "map.json", out / "report", out / "map_camera.yml"]),
+                 "--out", str(out / "map.yml"), "--report", str(out / "map_report")],
+                [out / "map.yml", out / "map.json", out / "map_report", out / "map_camera.yml"]),
         "calibrate": ([*RAM, "calibrate", str(DATA / "caliscope" / "cam_0.mp4"), "--squares", "4x5", "--square-mm",
                        "54", "--marker-mm", "40.5", "--dictionary", "DICT_4X4_1000", "--invert",
-                       "--out", str(out / "cam.yml"), "--report", str(out / "report")],
-                      [out / "cam.yml", out / "cam.json", out / "report"]),
+                       "--out", str(out / "cam.yml"), "--report", str(out / "cal_report")],
+                      [out / "cam.yml", out / "cam.json", out / "cal_report"]),
     }
 
 
@@ -60,8 +60,10 @@ def session_alive(sid: int) -> list[int]:
 
 
 def trial(argv, outputs, out: Path, delay_s: float, sig: int) -> dict:
+    # a Ctrl-C reaches the command as in a terminal even when this script runs in the background (where
+    # the shell starts it with SIGINT ignored, which the command would inherit and Python would keep)
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
-                            cwd=out)
+                            cwd=out, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(delay_s)
     t_sig = time.perf_counter()
     finished_first = proc.poll() is not None

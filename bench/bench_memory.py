@@ -1,9 +1,9 @@
 """Memory benchmark: peak resident memory of ``ram map`` and ``ram estimate`` on 450, 2000 and 10000 frames.
 
 Long videos are the 450-frame webcam orbit played over and over (re-encoded as MJPG, as a webcam records), so
-only the length changes. Peak RSS is the kernel's figure for the command's process (``wait4``), threads and
-all. What may grow with length: the per-frame detections (a few hundred bytes a marker) and the poses the
-bundle adjustment solves for; frames themselves are decoded ahead into a bounded queue and dropped.
+only the length changes. Peak RSS is the command's whole process tree, threads and all, sampled from /proc.
+What may grow with length: the per-frame detections (a few hundred bytes a marker) and the poses the bundle
+adjustment solves for; frames themselves are decoded ahead into a bounded queue (48 MiB) and dropped.
 
     python bench/bench_memory.py [--lengths 450,2000,10000] [--json out.json]
 """
@@ -48,16 +48,46 @@ def long_video(n: int) -> Path:
     return path
 
 
+def tree_rss_kib(root: int) -> int:
+    """Resident memory (KiB) of ``root`` and all its descendants, from /proc."""
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            status = (d / "status").read_text()
+        except OSError:
+            continue
+        pid = int(d.name)
+        children.setdefault(int(stat[1]), []).append(pid)
+        for line in status.splitlines():
+            if line.startswith("VmRSS:"):
+                rss[pid] = int(line.split()[1])
+    total, todo = 0, [root]
+    while todo:
+        p = todo.pop()
+        total += rss.get(p, 0)
+        todo += children.get(p, [])
+    return total
+
+
 def peak_rss_mib(argv: list[str]) -> tuple[float, float]:
-    """(peak RSS in MiB, seconds) of one command run to completion."""
+    """(peak resident memory of the command's whole process tree, MiB; seconds) of one run to completion.
+
+    Sampled from /proc every 20 ms: the kernel's own ru_maxrss would count this script's memory, which a
+    child holds between fork and exec (Linux carries the high-water mark through exec)."""
     t = time.perf_counter()
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
+    peak = 0
+    while proc.poll() is None:
+        peak = max(peak, tree_rss_kib(proc.pid))
+        time.sleep(0.02)
     err = proc.stderr.read().decode(errors="replace")
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed: {err[-500:]}")
-    return usage.ru_maxrss / 1024, time.perf_counter() - t
+    return peak / 1024, time.perf_counter() - t
 
 
 def main():

@@ -24,7 +24,10 @@ import numpy as np
 from ramdesign.errors import UserError
 
 T = TypeVar("T")
-PREFETCH_BYTES = 256 * 2**20    # frames decoded ahead, at most (270 frames of 720p grey, 30 of 4K)
+# frames decoded ahead, at most (52 frames of 720p grey, 6 of 4K): decoding (2.8 ms a 720p frame) outruns
+# detection (9 ms a frame on 2 cores) and tracking (3.3 ms), so the queue only absorbs jitter; at 256 MiB it
+# filled up and was half of ram map's 494 MiB peak
+PREFETCH_BYTES = 48 * 2**20
 IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 
 

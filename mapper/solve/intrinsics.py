@@ -18,6 +18,9 @@ import numpy as np
 
 HELD_OUT_GAIN = 0.03          # refining must improve held-out reprojection by this share
 MIN_FRAMES = 20               # fewer frames say nothing either way: the camera stays as calibrated
+# frames each half keeps: the two test fits were a fifth of a 450-frame ram map (1.1 s); 100 frames spread over
+# the video decide the same (the tests' 1 %-off camera, TagSLAM) at half the cost
+TEST_FRAMES_MOST = 100
 
 
 @dataclass(frozen=True)
@@ -52,12 +55,16 @@ def _num(v: float):
     return None if not np.isfinite(v) else float(v)
 
 
-def split_blocks(n: int, blocks: int = 20) -> tuple[np.ndarray, np.ndarray]:
+def split_blocks(n: int, blocks: int = 20, most: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Indices of n frames into two interleaved halves by contiguous blocks (neighbouring frames repeat a
-    view, so a frame's neighbours must not test it)."""
+    view, so a frame's neighbours must not test it); with ``most``, each half thinned evenly to at most
+    that many frames."""
     size = max(1, n // blocks)
     block = np.arange(n) // size
-    return np.flatnonzero(block % 2 == 0), np.flatnonzero(block % 2 == 1)
+    halves = np.flatnonzero(block % 2 == 0), np.flatnonzero(block % 2 == 1)
+    if most is None:
+        return halves
+    return tuple(h[np.unique(np.linspace(0, len(h) - 1, min(most, len(h))).round().astype(int))] for h in halves)
 
 
 def held_out_rms_px(frames, marker_poses: dict[int, np.ndarray], camera, marker_m: float) -> float:

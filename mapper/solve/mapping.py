@@ -19,7 +19,8 @@ from mapper.camera import Camera
 from mapper.detection.corners import DETECTOR_SIGMA_PX
 from mapper.detection.detect import FrameDetections
 from mapper.solve import bundle, uncertainty
-from mapper.solve.intrinsics import HELD_OUT_GAIN, MIN_FRAMES, IntrinsicsDecision, held_out_rms_px, split_blocks
+from mapper.solve.intrinsics import (HELD_OUT_GAIN, MIN_FRAMES, TEST_FRAMES_MOST, IntrinsicsDecision,
+                                     held_out_rms_px, split_blocks)
 from mapper.solve.pose_graph import build_initial_map, frame_pose, ippe_views
 
 
@@ -217,7 +218,7 @@ def _decide_intrinsics(frames, camera: Camera, poses, marker_ids, root, cfg: Map
         return IntrinsicsDecision(cfg.intrinsics == "refine", cfg.intrinsics)
     if len(frames) < MIN_FRAMES:
         return IntrinsicsDecision(False, "auto")
-    train_idx, test_idx = split_blocks(len(frames))
+    train_idx, test_idx = split_blocks(len(frames), most=TEST_FRAMES_MOST)
     train = [frames[i] for i in train_idx]
     # the held-out frames are posed by unweighted PnP: only their refined markers, or a detector's corners would
     # set the pose and hide what the camera does

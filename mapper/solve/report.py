@@ -166,8 +166,8 @@ def residual_figure(residuals_px: np.ndarray, marker_wrms: dict[int, float], mar
     b.axhline(2 * typical, color="0.5", lw=0.8, ls="--")
     b.set_xlabel("marker id (number on the bar: frames it was used in)")
     b.set_ylabel("weighted RMS residual, px")
-    b.set_title("per marker, residuals weighted by their corner noise; red: above twice the median\n"
-                "(dashed line): a lifted or bent sticker fits its detections worse", fontsize=8.5)
+    b.set_title("per marker, residuals weighted by their corner noise\n"
+                "red: above twice the median (dashed): a lifted or bent sticker fits worse", fontsize=8.5)
     fig.tight_layout()
     return fig
 
