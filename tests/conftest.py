@@ -1,8 +1,17 @@
 """Shared fixtures: seeded generators, the two design configurations the issue names, and the default
 design built once per session (its CAD takes seconds)."""
 
+import signal
+
 import numpy as np
 import pytest
+
+# The interrupt tests send SIGINT and expect it handled as from a terminal. Started from a background shell
+# (CI runners, nohup), this process inherits SIGINT ignored, and every command it starts would too (an
+# ignored signal survives exec, and Python then keeps it ignored): a handler here is reset to the default in
+# each child instead.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 from ramdesign.config import DesignConfig
 
