@@ -105,7 +105,11 @@ class Viewer:
         else:
             sc.set_up_direction("+z")
             sc.add_frame(self.root, show_axes=False)
-            sc.add_grid("/grid", width=0.3, height=0.3, cell_size=0.01, section_size=0.05, plane="xy")
+            c = np.mean([m.centre_m for m in s.markers], axis=0)
+            span = self._grid_span = float(np.ceil(max(0.3, 2.6 * self._size_m()) * 10) / 10)   # decimetres
+            z0 = min(0.0, float(np.min([m.corners_m[:, 2].min() for m in s.markers])) - 0.002)  # under them all
+            sc.add_grid("/grid", width=span, height=span, cell_size=0.01, section_size=0.05, plane="xy",
+                        position=(c[0], c[1], z0))
             self._axes(self.root)
         self._initial_view()
         if s.mesh_glb is not None:
@@ -157,7 +161,8 @@ class Viewer:
             p = np.zeros(3)
             p[i] = L * 1.08
             sc.add_label(f"{root}/axes/{name}", f"{name} {L * 1000:.0f} mm", position=p)
-        sc.add_label("/grid/label", "grid 10 mm", position=(0.14, -0.14, 0))
+        h = self._grid_span / 2
+        sc.add_label("/grid/label", "grid 10 mm", position=(0.9 * h, -0.9 * h, 0))      # near the grid's corner
 
     def _draw_overlays(self) -> None:
         """Marker outlines, fills, ids, deviation arrows and 2-sigma ellipsoids at the slider's exaggeration."""
