@@ -26,7 +26,7 @@ from ramdesign.errors import UserError
 T = TypeVar("T")
 # frames decoded ahead, at most (52 frames of 720p grey, 6 of 4K): decoding (2.8 ms a 720p frame) outruns
 # detection (9 ms a frame on 2 cores) and tracking (3.3 ms), so the queue only absorbs jitter; at 256 MiB it
-# filled up and was half of ram map's 494 MiB peak
+# filled up: ram map peaked at 483 MiB, 287 MiB now (/usr/bin/time, 450-frame orbit)
 PREFETCH_BYTES = 48 * 2**20
 IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 
