@@ -155,31 +155,47 @@ def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
     return cols, G, nI
 
 
+OBS_CHUNK = 4096     # observations whose Jacobians are held at once (about 4.6 KB each with their products)
+
+
+def _rows(P: Problem, sl: slice) -> Problem:
+    """The observations ``sl`` of ``P`` with its whole state (a view for accumulating in chunks)."""
+    return Problem(P.obs_f[sl], P.obs_m[sl], P.uv[sl], P.X, P.R_m, P.t_m, P.R_f, P.t_f, P.K, P.dist, P.root,
+                   P.refine_intrinsics, P.active[sl], P.weight[sl])
+
+
 def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
-    r, Jf, Jm, Ji = corner_residuals(P)
+    """The Schur-reduced normal equations, accumulated over chunks of OBS_CHUNK observations so that
+    memory does not grow with the video beyond the frames' own blocks (10000 frames: 220 MiB less)."""
     F = len(P.R_f)
-    a = P.active.astype(float)[:, None] * w                    # (O,4)
-    cols, G, nI = global_columns(P)
-    wr = a[..., None] * r                                      # weighted residuals (O,4,2)
+    cols_all, G, nI = global_columns(P)
+    ic = np.arange(G - nI, G)
     U = np.zeros((F, 6, 6))
-    np.add.at(U, P.obs_f, np.einsum("okrp,ok,okrq->opq", Jf, a, Jf))
     bf = np.zeros((F, 6))
-    np.add.at(bf, P.obs_f, np.einsum("okrp,okr->op", Jf, wr))
     V = np.zeros((G + 1, G + 1))
-    Vmm = np.einsum("okrp,ok,okrq->opq", Jm, a, Jm)
-    np.add.at(V, (cols[:, :, None], cols[:, None, :]), Vmm)
     bg = np.zeros(G + 1)
-    np.add.at(bg, cols, np.einsum("okrp,okr->op", Jm, wr))
     W = np.zeros((F, G + 1, 6))                                # frame-global coupling, transposed
-    np.add.at(W, (P.obs_f[:, None], cols), np.einsum("okrp,ok,okrq->opq", Jm, a, Jf))
-    if nI:
-        ic = np.arange(G - nI, G)
-        V[np.ix_(ic, ic)] += np.einsum("okrp,ok,okrq->pq", Ji, a, Ji)
-        Vmi = np.einsum("okrp,ok,okrq->opq", Jm, a, Ji)        # (O,6,9)
-        np.add.at(V, (cols[:, :, None], ic[None, None, :]), Vmi)
-        np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
-        bg[ic] += np.einsum("okrp,okr->p", Ji, wr)
-        np.add.at(W, (P.obs_f[:, None], ic[None, :]), np.einsum("okrp,ok,okrq->opq", Ji, a, Jf))
+    cost = 0.0
+    for o0 in range(0, len(P.obs_f), OBS_CHUNK):
+        sl = slice(o0, o0 + OBS_CHUNK)
+        Q = _rows(P, sl)
+        r, Jf, Jm, Ji = corner_residuals(Q)
+        a = Q.active.astype(float)[:, None] * w[sl]            # (O,4)
+        cols, obs_f = cols_all[sl], Q.obs_f
+        wr = a[..., None] * r                                  # weighted residuals (O,4,2)
+        np.add.at(U, obs_f, np.einsum("okrp,ok,okrq->opq", Jf, a, Jf))
+        np.add.at(bf, obs_f, np.einsum("okrp,okr->op", Jf, wr))
+        np.add.at(V, (cols[:, :, None], cols[:, None, :]), np.einsum("okrp,ok,okrq->opq", Jm, a, Jm))
+        np.add.at(bg, cols, np.einsum("okrp,okr->op", Jm, wr))
+        np.add.at(W, (obs_f[:, None], cols), np.einsum("okrp,ok,okrq->opq", Jm, a, Jf))
+        if nI:
+            V[np.ix_(ic, ic)] += np.einsum("okrp,ok,okrq->pq", Ji, a, Ji)
+            Vmi = np.einsum("okrp,ok,okrq->opq", Jm, a, Ji)    # (O,6,9)
+            np.add.at(V, (cols[:, :, None], ic[None, None, :]), Vmi)
+            np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
+            bg[ic] += np.einsum("okrp,okr->p", Ji, wr)
+            np.add.at(W, (obs_f[:, None], ic[None, :]), np.einsum("okrp,ok,okrq->opq", Ji, a, Jf))
+        cost += float(np.sum(a[..., None] * r * r))
     V, bg, W = V[:G, :G], bg[:G], W[:, :G, :]
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)
@@ -187,7 +203,6 @@ def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
     WU = np.einsum("fgi,fij->fgj", W, Uinv)                    # (F,G,6)
     S = Vd - np.einsum("fgj,fhj->gh", WU, W)
     rhs = bg - np.einsum("fgj,fj->g", WU, bf)
-    cost = float(np.sum(a[..., None] * r * r))
     return Normal(S, rhs, Uinv, W, bf, cost)
 
 
@@ -257,15 +272,17 @@ def cluster_covariance(P: Problem, w: np.ndarray, clusters: np.ndarray) -> np.nd
     does not do. Cov = S^-1 (sum_c s_c s_c^T) S^-1 * C / (C - 1), s_c the reduced score of cluster c.
     """
     ne = normal_equations(P, w, 0.0)
-    r, Jf, Jm, Ji = corner_residuals(P)
     F = len(P.R_f)
-    a = P.active.astype(float)[:, None] * w
-    wr = a[..., None] * r
-    cols, G, nI = global_columns(P)
+    cols_all, G, nI = global_columns(P)
     bgf = np.zeros((F, G + 1))
-    np.add.at(bgf, (P.obs_f[:, None], cols), np.einsum("okrp,okr->op", Jm, wr))
-    if nI:
-        np.add.at(bgf, (P.obs_f[:, None], np.arange(G - nI, G)[None, :]), np.einsum("okrp,okr->op", Ji, wr))
+    for o0 in range(0, len(P.obs_f), OBS_CHUNK):             # in chunks, as normal_equations
+        sl = slice(o0, o0 + OBS_CHUNK)
+        Q = _rows(P, sl)
+        r, _, Jm, Ji = corner_residuals(Q)
+        wr = (Q.active.astype(float)[:, None] * w[sl])[..., None] * r
+        np.add.at(bgf, (Q.obs_f[:, None], cols_all[sl]), np.einsum("okrp,okr->op", Jm, wr))
+        if nI:
+            np.add.at(bgf, (Q.obs_f[:, None], np.arange(G - nI, G)[None, :]), np.einsum("okrp,okr->op", Ji, wr))
     bgf = bgf[:, :G]
     s_f = bgf - np.einsum("fgi,fij,fj->fg", ne.W, ne.Uinv, ne.bf)      # reduced score per frame
     labels = np.unique(clusters)
