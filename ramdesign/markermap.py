@@ -24,6 +24,7 @@ import numpy as np
 from .atomic import write_text
 from .errors import UserError
 from .filestorage import open_filestorage
+from .transforms import r_from_R, rigid_fit
 from .userfiles import read_text
 
 INFO_TYPE_METERS = 1
@@ -170,3 +171,25 @@ def _opencv_order(dictionary: str, corners: dict[int, np.ndarray], source: str):
 
             return load(path).cv_name, corners
     return dictionary, corners
+
+
+def marker_normal(corners: np.ndarray) -> np.ndarray:
+    """Unit outward normal of a marker from its (4,3) corners (TL, TR, BR, BL: clockwise seen from outside)."""
+    c = np.asarray(corners, float)
+    n = np.cross(c[1] - c[0], c[0] - c[3])
+    return n / np.linalg.norm(n)
+
+
+def deviations(mapped: dict[int, np.ndarray], design: dict[int, np.ndarray]) -> dict[int, dict]:
+    """Per marker in both corner sets (id -> (4,3) m): the centre offset of the measured marker from its design
+    pose (mm, and its x y z) and its rotation (deg); what map.json records as each marker's as-built deviation."""
+    out = {}
+    for mid, a in mapped.items():
+        if mid not in design:
+            continue
+        b = design[mid]
+        d_mm = (a.mean(axis=0) - b.mean(axis=0)) * 1000.0
+        T = rigid_fit(b, a)
+        out[mid] = {"offset_mm": float(np.linalg.norm(d_mm)), "offset_xyz_mm": d_mm.tolist(),
+                    "rotation_deg": float(np.degrees(np.linalg.norm(r_from_R(T[:3, :3]))))}
+    return out

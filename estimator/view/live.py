@@ -15,18 +15,17 @@ from pathlib import Path
 from ramdesign.markermap import MarkerMap
 
 
-def stream(viewer, input_spec: str, map_path: Path, camera_path: Path, *, loop: bool = False,
+def stream(viewer, input_spec: str, map_path: Path, camera, camera_path: Path, *, loop: bool = False,
            stop: threading.Event | None = None, quiet: bool = False) -> int:
-    """Track ``input_spec`` and update ``viewer`` per frame; returns the frames shown."""
+    """Track ``input_spec`` with ``camera`` (loaded from ``camera_path``) and update ``viewer`` per frame;
+    returns the frames shown."""
     import cv2
 
-    from mapper.camera import Camera
     from mapper.detection.video import LiveSource, VideoSource, open_input
 
     from estimator.tracker import Tracker
 
     mm = MarkerMap.load(Path(map_path))
-    camera = Camera.load(camera_path)
     source = open_input(str(input_spec))
     camera.check_image_size(source.size, camera_file=camera_path, input_name=f"{input_spec}")
     fps_file = None

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ramdesign.errors import UserError
-from ramdesign.markermap import MarkerMap
+from ramdesign.markermap import MarkerMap, deviations, marker_normal
 
 
 @dataclass
@@ -29,6 +29,7 @@ class MarkerView:
     rms_px: float | None = None               # weighted RMS residual (map.json's weighted_rms_px)
     sigma_mm: float | None = None             # RMS 1-sigma of its corners, per axis
     cov_mm2: np.ndarray | None = None         # (4,3,3) corner covariances
+    deviation: dict | None = None             # markermap.deviations' entry for it, when a design is known
 
     @property
     def centre_m(self) -> np.ndarray:
@@ -37,20 +38,17 @@ class MarkerView:
     @property
     def normal(self) -> np.ndarray:
         """Unit outward normal."""
-        c = self.corners_m                      # TL, TR, BR, BL clockwise seen from outside
-        n = np.cross(c[1] - c[0], c[0] - c[3])
-        return n / np.linalg.norm(n)
+        return marker_normal(self.corners_m)
 
     @property
-    def deviation_m(self) -> np.ndarray | None:
-        """(4,3) measured minus designed corners, m (None without a design)."""
-        return None if self.design_m is None else self.corners_m - self.design_m
+    def offset_m(self) -> np.ndarray | None:
+        """(3,) the centre's offset from the design, m (None without a design)."""
+        return None if self.deviation is None else np.asarray(self.deviation["offset_xyz_mm"]) / 1000.0
 
     @property
     def deviation_mm(self) -> float | None:
         """Centre offset from the design, mm (the figure ``ram map --design`` reports)."""
-        d = self.deviation_m
-        return None if d is None else float(np.linalg.norm(d.mean(axis=0)) * 1000.0)
+        return None if self.deviation is None else self.deviation["offset_mm"]
 
     def centre_cov_mm2(self) -> np.ndarray | None:
         """(3,3) covariance of the centre, taking the corners as fully correlated (an upper bound; the
@@ -147,6 +145,7 @@ def _map_scene(path: Path, mm: MarkerMap, design: Path | None) -> ViewScene:
         raise UserError(f"{path} is not in the RAM frame (it was mapped without --design), so it cannot be "
                         f"compared with {design}: map again with --design {design}")
     per = info.get("markers", {})
+    devs = deviations(mm.corners_m, design_map.corners_m) if design_map is not None else {}
     markers = []
     for i in mm.ids:
         m = per.get(str(i), {})
@@ -156,7 +155,7 @@ def _map_scene(path: Path, mm: MarkerMap, design: Path | None) -> ViewScene:
                                   observations=m.get("observations"),
                                   rms_px=m.get("weighted_rms_px", m.get("reprojection_rms_px")),
                                   sigma_mm=m.get("corner_sigma_mm"),
-                                  cov_mm2=None if cov is None else np.asarray(cov, float)))
+                                  cov_mm2=None if cov is None else np.asarray(cov, float), deviation=devs.get(i)))
     cams = [np.asarray(T, float) for T in info.get("camera_poses", {}).get("T_map_cam", [])]
     scene = ViewScene(f"map {path}", markers, "map", frame, mesh_glb=_glb_beside(design) if design else None,
                       camera_poses=cams, summary=info)

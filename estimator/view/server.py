@@ -44,14 +44,10 @@ def legend_html(vmax_mm: float) -> str:
             f'<span>{vmax_mm / 2:.3f}</span><span>{vmax_mm:.3f} mm</span></div></div>')
 
 
-def _wxyz(R: np.ndarray) -> np.ndarray:
-    return quat_from_R(R)
-
-
 def marker_text(m: MarkerView) -> str:
     lines = [f"**marker {m.id}**"]
     if m.deviation_mm is not None:
-        d = m.deviation_m.mean(axis=0) * 1000
+        d = m.offset_m * 1000
         lines.append(f"deviation {m.deviation_mm:.3f} mm (x {d[0]:+.3f}, y {d[1]:+.3f}, z {d[2]:+.3f})")
     if m.sigma_mm is not None:
         lines.append(f"2-sigma {2 * m.sigma_mm:.4f} mm per axis")
@@ -191,7 +187,7 @@ class Viewer:
                                                           depth_test=True))
                 if m.design_m is not None:
                     c0 = base.mean(axis=0) + m.normal * LIFT_M * 2
-                    arrows.append([c0, c0 + k * m.deviation_m.mean(axis=0)])
+                    arrows.append([c0, c0 + k * m.offset_m])
                     arrow_cols.append(col)
                 cov = m.centre_cov_mm2()
                 if cov is not None and m.design_m is not None:
@@ -225,7 +221,7 @@ class Viewer:
         handles = []
         for j, T in enumerate(s.camera_poses[::stride]):
             handles.append(sc.add_camera_frustum(f"{self.root}/cameras/{j}", fov=float(fov), aspect=w / h, scale=0.02,
-                                                 thickness=0.0005, color=(120, 120, 120), wxyz=_wxyz(T[:3, :3]),
+                                                 thickness=0.0005, color=(120, 120, 120), wxyz=quat_from_R(T[:3, :3]),
                                                  position=T[:3, 3]))
 
         def toggle(_):
@@ -240,7 +236,7 @@ class Viewer:
         lines = ["| station | frames | RP mm | RP rot deg |", "|---|---|---|---|"]
         for j, st in enumerate(s.stations):
             T = st.T_cam_map
-            sc.add_frame(f"/stations/S{j + 1}", axes_length=0.02, axes_radius=0.0006, wxyz=_wxyz(T[:3, :3]),
+            sc.add_frame(f"/stations/S{j + 1}", axes_length=0.02, axes_radius=0.0006, wxyz=quat_from_R(T[:3, :3]),
                          position=T[:3, 3])
             sc.add_label(f"/stations/S{j + 1}/label", f"S{j + 1} RP {st.rp_mm:.3f} mm", position=(0, 0, -0.06))
             lines.append(f"| S{j + 1} | {len(st.frames)} | {st.rp_mm:.4f} | {st.rp_rot_deg:.4f} |")
@@ -252,7 +248,7 @@ class Viewer:
     # ---------------------------------------------------------------------------------------------------
     def place(self, T_cam_map: np.ndarray) -> None:
         """Put the target at a pose in the camera frame."""
-        self._root_handle.wxyz, self._root_handle.position = _wxyz(T_cam_map[:3, :3]), T_cam_map[:3, 3]
+        self._root_handle.wxyz, self._root_handle.position = quat_from_R(T_cam_map[:3, :3]), T_cam_map[:3, 3]
 
     def live_update(self, k: int, pose, n_markers: int, fps: float) -> None:
         if pose is None:

@@ -22,10 +22,11 @@ def run_view(path: Path, *, design: Path | None = None, poses: Path | None = Non
     from .scene import load_scene
 
     scene = load_scene(Path(path), design=design, poses=poses)
+    cam = None
     if live is not None:
         from mapper.camera import Camera
 
-        Camera.load(camera)                      # a bad camera file is named before the server starts
+        cam = Camera.load(camera)                # a bad camera file is named before the server starts
     from .server import Viewer
 
     viewer = Viewer(scene, host=host, port=port, camera_world=live is not None)
@@ -41,7 +42,7 @@ def run_view(path: Path, *, design: Path | None = None, poses: Path | None = Non
         if live is not None:
             from .live import stream
 
-            stream(viewer, live, Path(path), camera, loop=loop, quiet=quiet)
+            stream(viewer, live, Path(path), cam, camera, loop=loop, quiet=quiet)
         while True:
             time.sleep(3600)
     finally:

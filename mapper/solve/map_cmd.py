@@ -13,28 +13,14 @@ import numpy as np
 from ramdesign.atomic import check_output_dir, check_output_file, final_path, staged_dir, staged_files
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.errors import UserError
-from ramdesign.markermap import MarkerMap
+from ramdesign.markermap import MarkerMap, deviations
 from ramdesign.provenance import provenance
-from ramdesign.transforms import invert_T, r_from_R, rigid_fit
+from ramdesign.transforms import invert_T, rigid_fit
 
 from mapper.camera import Camera
 from mapper.detection.detect import account, describe_account, detect_all
 from mapper.detection.video import open_video
 from mapper.solve.mapping import MapperConfig, MapResult, build_map
-
-
-def deviations(mapped: MarkerMap, design: MarkerMap) -> dict[int, dict]:
-    """Per marker: centre offset (mm) and rotation (deg) of the measured marker from its design pose."""
-    out = {}
-    for mid in mapped.ids:
-        if mid not in design.corners_m:
-            continue
-        a, b = mapped.corners_m[mid], design.corners_m[mid]
-        T = rigid_fit(b, a)
-        out[mid] = {"offset_mm": float(np.linalg.norm(a.mean(axis=0) - b.mean(axis=0)) * 1000.0),
-                    "offset_xyz_mm": ((a.mean(axis=0) - b.mean(axis=0)) * 1000.0).tolist(),
-                    "rotation_deg": float(np.degrees(np.linalg.norm(r_from_R(T[:3, :3]))))}
-    return out
 
 
 DESIGN_SCALE_TOLERANCE = 0.01     # a print scaled by more than this (or the wrong --marker-mm) is worth a warning
@@ -115,7 +101,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     mm = MarkerMap(mm.dictionary, {i: c @ T_out_map[:3, :3].T + T_out_map[:3, 3] for i, c in mm.corners_m.items()})
     design_check = None
     if design_map is not None:
-        devs = deviations(mm, design_map)
+        devs = deviations(mm.corners_m, design_map.corners_m)
         design_check = against_design(mm, design_map)
     refined = res.intrinsics.refine
     summary = _summary(res, mm, marker_mm, frame_name, devs, input_spec, T_out_map, refined)

@@ -8,24 +8,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from ramdesign.markermap import deviations, marker_normal
 from ramdesign.report_pages import pyplot, table_page
 
 DEV_CMAP = "viridis"
 TOP_ELEVATION_DEG = 67.5      # faces whose normal rises above this are the top, unfolded above the +x face
 
 
-def _outward(c: np.ndarray) -> np.ndarray:
-    """Unit outward normal of a marker from its corners (TL, TR, BR, BL, clockwise seen from outside)."""
-    n = np.cross(c[1] - c[0], c[0] - c[3])
-    return n / np.linalg.norm(n)
-
-
 def _deviations_mm(mapped: dict, design: dict | None) -> dict[int, float]:
     """Per marker: the centre offset from the design, mm (the figure map.json records)."""
     if design is None:
         return {}
-    return {m: float(np.linalg.norm(mapped[m].mean(axis=0) - design[m].mean(axis=0)) * 1000)
-            for m in mapped if m in design}
+    return {m: d["offset_mm"] for m, d in deviations(mapped, design).items()}
 
 
 def map_figure(mapped: dict[int, np.ndarray], design: dict[int, np.ndarray] | None):
@@ -46,7 +40,7 @@ def map_figure(mapped: dict[int, np.ndarray], design: dict[int, np.ndarray] | No
         polys.append(c)
         colours.append(cmap(norm(dev[mid])) if mid in dev else (0.55, 0.7, 0.9, 1))
         ax.scatter(*c[0], color="tab:red", s=10, zorder=4)
-        ax.text(*(c.mean(axis=0) + 8 * _outward(c)), str(mid), fontsize=8, ha="center", zorder=5,
+        ax.text(*(c.mean(axis=0) + 8 * marker_normal(c)), str(mid), fontsize=8, ha="center", zorder=5,
                 bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
     # one collection: matplotlib orders its faces by depth, separate ones are drawn in the order given
     ax.computed_zorder = False                         # the ids and dots stay on top of the faces
@@ -116,7 +110,7 @@ def net_figure(mapped: dict[int, np.ndarray], design: dict[int, np.ndarray], exa
     fig, ax = plt.subplots(figsize=(11, 4.8))
     for m in common:
         d, c = design[m] * 1000, mapped[m] * 1000
-        n = _outward(d)
+        n = marker_normal(d)
         ex, ey, X, Y = _net_axes(n)
         ctr = d.mean(axis=0)
         at = np.array([X, Y]) * pitch
