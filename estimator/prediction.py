@@ -6,7 +6,8 @@ ArUco's detection (thresholding, contours, decoding the whole crop) is then the 
 Instead the corners are predicted from the previous poses, each predicted marker is checked by sampling
 the image at its cell centres against the code it must show (a wrong prediction puts samples on the wrong
 cells: a quarter-module shift already breaks many of them), and the checked corners go to the same edge
-refinement as detected ones. Anything short of a clean check sends the frame to detection.
+refinement as detected ones (the check itself: ``mapper.detection.codes``). Anything short of a clean check
+sends the frame to detection.
 """
 
 from __future__ import annotations
@@ -16,13 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapper.camera import Camera
+from mapper.detection.codes import cell_samples, codes_match_px
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import invert_T, nearest_rotation
 
 MAX_VIEW_ANGLE_DEG = 60
 EDGE_MARGIN_PX = 4.0          # predicted corners this close to the image border are not used
-MAX_CELL_ERRORS = 2           # samples allowed to read wrong (glare, a speck); a misprediction breaks many
-MIN_CONTRAST = 12.0           # grey levels between the black and the white cells' means
 
 
 @dataclass(frozen=True)
@@ -46,13 +46,7 @@ class MarkerGrid:
         n = np.cross(bl - tl, tr - tl)                     # out of the marker, towards a camera that sees it
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         cells = np.stack([cells_of(int(i)) for i in ids])             # (n,m,m)
-        m = cells.shape[1]
-        # four samples a cell, a quarter module from its centre: a prediction a quarter module or more off
-        # puts some of them in the neighbouring cell wherever the colour changes
-        cell, q = np.divmod(np.arange(m * m * 4), 4)
-        r, c = np.divmod(cell, m)
-        du, dv = np.array([-0.25, 0.25, -0.25, 0.25])[q], np.array([-0.25, -0.25, 0.25, 0.25])[q]
-        s, t = (c + 0.5 + du) / m, (r + 0.5 + dv) / m       # along TL->TR and TL->BL
+        s, t, r, c = cell_samples(cells.shape[1])
         pts = (tl[:, None] + s[None, :, None] * (tr - tl)[:, None] + t[None, :, None] * (bl - tl)[:, None])
         black = cells[:, r, c]
         return cls(ids, n, corners.mean(axis=1), corners, pts, black)
@@ -114,24 +108,4 @@ def codes_match(gray: np.ndarray, grid: MarkerGrid, idx: np.ndarray, T_cam_map: 
     R, t = T_cam_map[:3, :3], T_cam_map[:3, 3]
     pts = grid.cell_points[idx]                                   # (n, mm, 3)
     uv = camera.project(pts.reshape(-1, 3) @ R.T + t).reshape(pts.shape[0], pts.shape[1], 2)
-    v = _bilinear(gray, uv)
-    black = grid.black[idx]
-    nb, nw = black.sum(axis=1), (~black).sum(axis=1)
-    mean_b = np.where(black, v, 0).sum(axis=1) / np.maximum(nb, 1)
-    mean_w = np.where(~black, v, 0).sum(axis=1) / np.maximum(nw, 1)
-    thr = 0.5 * (mean_b + mean_w)[:, None]
-    errors = np.sum(np.where(black, v > thr, v < thr), axis=1)
-    return (nb > 0) & (nw > 0) & (mean_w - mean_b >= MIN_CONTRAST) & (errors <= MAX_CELL_ERRORS)
-
-
-def _bilinear(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Grey levels at sub-pixel positions (pixel centres at integer coordinates); positions are inside."""
-    H, W = gray.shape
-    x = np.clip(uv[..., 0], 0, W - 1.001)
-    y = np.clip(uv[..., 1], 0, H - 1.001)
-    x0, y0 = x.astype(int), y.astype(int)
-    fx, fy = x - x0, y - y0
-    g = gray.astype(np.float32, copy=False) if gray.dtype != np.uint8 else gray
-    a = g[y0, x0] * (1 - fx) + g[y0, x0 + 1] * fx
-    b = g[y0 + 1, x0] * (1 - fx) + g[y0 + 1, x0 + 1] * fx
-    return a * (1 - fy) + b * fy
+    return codes_match_px(gray, uv, grid.black[idx])

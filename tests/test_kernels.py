@@ -48,7 +48,7 @@ def test_pixel_selection_matches_the_oracle(frame):
     ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info, rays)
     checked = 0
     for mid, T in truth.items():
-        H = corners.homographies(corners._SQUARE * 8, (undistort_pixels(cam, T) * fx)[None])[0]
+        H = corners.homographies(corners.UNIT_SQUARE * 8, (undistort_pixels(cam, T) * fx)[None])[0]
         lo, hi = T.min(0) - 20, T.max(0) + 20
         if lo.min() < 0 or hi[0] >= cam.width or hi[1] >= cam.height:
             continue
@@ -78,7 +78,7 @@ def test_edge_fit_matches_the_oracle(frame):
     fx = cam.K[0, 0]
     ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info, rays)
     mid, T = max(truth.items(), key=lambda kv: np.ptp(kv[1][:, 0]))
-    H = corners.homographies(corners._SQUARE * 8, (undistort_pixels(cam, T) * fx)[None])[0]
+    H = corners.homographies(corners.UNIT_SQUARE * 8, (undistort_pixels(cam, T) * fx)[None])[0]
     box = np.array([T[:, 0].min() - 20, T[:, 0].max() + 20, T[:, 1].min() - 20, T[:, 1].max() + 20], np.int64)
     groups = oracles.select(rays.x, rays.y, img, fx, H, box, ref.depths(mid), 8, 1.15, 0.5, 0.25)
     rows = [groups[g] for g in sorted(groups) if len(groups[g]) >= 20]

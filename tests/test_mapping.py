@@ -169,6 +169,63 @@ def test_real_tagslam_detections_agree_with_the_reference():
     assert res.sigma_px < 0.2 and not res.rejected
 
 
+def test_tracked_segments_match_detection_and_do_not_depend_on_threads(simulated):
+    """ram map's tracking by prediction: the same corners with one thread or two, corners as exact as where
+    every frame is detected (both against the truth and each other), nearly every refined marker kept."""
+    from mapper.detection.detect import SEGMENT_FRAMES, detect_all
+    from mapper.detection.video import open_video
+    from ramdesign.dictionaries import resolve_dictionary
+
+    sim = simulated / "sim"
+    cam = Camera.load(sim / "camera.yml")
+    d = resolve_dictionary("ARUCO_MIP_36h12")
+    truth = json.loads((sim / "truth.json").read_text())["frames"]
+    runs = {(p, w): detect_all(open_video(sim / "video.avi"), cam, d, progress=False, predict=p, workers=w)
+            for p, w in ((True, 1), (True, 2), (False, 2))}
+    for a, b in zip(runs[True, 1], runs[True, 2]):
+        assert np.array_equal(a.ids, b.ids) and np.array_equal(a.corners, b.corners)
+    err = {True: [], False: []}
+    apart, kept, total = [], 0, 0
+    for k, (p, q) in enumerate(zip(runs[True, 2], runs[False, 2])):
+        if k % SEGMENT_FRAMES == 0:
+            continue                                        # detected in both runs
+        cp = {int(i): c for i, c, ok in zip(p.ids, p.corners, p.refined) if ok}
+        cq = {int(i): c for i, c, ok in zip(q.ids, q.corners, q.refined) if ok}
+        total += len(cq)
+        kept += len(cp.keys() & cq.keys())
+        for i in cp.keys() & cq.keys():
+            t = np.array(truth[k]["corners_px"][str(i)])
+            err[True].append(cp[i] - t)
+            err[False].append(cq[i] - t)
+            apart.append(cp[i] - cq[i])
+    rms = {p: float(np.sqrt(np.mean(np.sum(np.square(e), axis=-1)))) for p, e in err.items()}
+    assert total > 200 and kept >= 0.9 * total, (kept, total)
+    assert rms[True] < 1.1 * rms[False] + 0.002, rms
+    assert np.sqrt(np.mean(np.sum(np.square(apart), axis=-1))) < 0.03
+
+
+def test_a_prediction_off_by_half_a_module_fails_the_code_check(simulated):
+    from mapper.detection.corners import EdgeRefiner
+    from mapper.detection.detect import detect_one, make_detector, predict_markers
+    from mapper.detection.video import open_video
+    from ramdesign.dictionaries import resolve_dictionary
+
+    sim = simulated / "sim"
+    cam = Camera.load(sim / "camera.yml")
+    d = resolve_dictionary("ARUCO_MIP_36h12")
+    ref = EdgeRefiner.for_camera(cam, d)
+    frames = [g for _, g in zip(range(1), open_video(sim / "video.avi"))]
+    fd = detect_one(0, frames[0][1], make_detector(d), ref, None)
+    track = {int(i): [c] for i, c, ok in zip(fd.ids, fd.corners, fd.refined) if ok}
+    assert len(track) >= 3
+    ids, guess = predict_markers(ref, frames[0][1], track)
+    assert set(ids.tolist()) == set(track)
+    for i, (c,) in track.items():
+        half = 0.5 * (c[1] - c[0]) / d.modules            # half a module along the top edge
+        ids, _ = predict_markers(ref, frames[0][1], {i: [c + half]})
+        assert len(ids) == 0, i
+
+
 def test_disconnected_graph_names_the_pieces():
     cam = thesis_webcam()
     from mapper.sim.simulate import SimConfig, Simulator

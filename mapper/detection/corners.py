@@ -24,8 +24,8 @@ Pixel selection is done in marker coordinates through the current H (``edge_grou
 each side of every edge (a symmetric window: the blurred step is not the exact pixel-integrated profile, and
 an asymmetric window turns that mismatch into a bias), outer edges away from the marker's corners, inner
 edges away from where the black run's depth changes (2D corners). Each marker is refined in passes until its
-corners move less than 0.01 px: a detector's corners are often a pixel off, a prediction's are not.
-A marker is left unrefined when its modules are under 4 px, its box leaves the image, an outer edge will not
+corners move less than SETTLE_PX: a detector's corners are often a pixel off, a prediction's are not.
+A marker is left unrefined when its modules are under MIN_MODULE_PX, its box leaves the image, an outer edge will not
 fit, or its edges disagree (chi2); it is then used with the detector's corners and a larger noise.
 """
 
@@ -55,13 +55,16 @@ REJECT_SIGMAS = 4.0          # an inner edge this far from the homography's line
 MAX_CHI2 = 9.0               # the marker's edges disagree with one homography: not refined
 LEVEL_TOLERANCE = 0.6        # edges whose ink or paper level is off the outer edges' by this share of the contrast
                              # (real light varies across a marker: 0.35 refused half the markers of real webcams)
-SETTLE_PX = 0.05             # refine again while the corners move more than this (undistorted px): a
-                             # window 0.05 px off centre is 1 % asymmetric, a bias of a few ppm
+SETTLE_PX = 0.15             # refine again while the corners move more than this (undistorted px). A pass's
+                             # windows are then at most 0.15 px off centre; on the webcam orbit the coarse-to-fine
+                             # move is 0.085 px median, and stopping there (81 % of markers, not 27 % at 0.05 px)
+                             # left the corners 0.012 px RMS and 1 ppm of perimeter from converged, the six
+                             # profiles' maps within noise, and cut refinement from 8.7 to 7.1 ms a frame
 ACCEPT_PX = 0.15             # a marker whose last pass still moved this much is not refined
 SETTLE_PREDICTED_PX = 0.15   # predicted corners: one pass when it moves them less than this
 MAX_PASSES = 4
 MAX_MOVE_MODULES = 1.0     # a refinement this far from where it started has latched onto something else
-_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 SIGMA_FLOOR_PX = 0.015      # added (per axis, in quadrature) to every refined corner's fitted sigma: a camera's
                              # processing (demosaicing, sharpening, JPEG blocks) leaves errors correlated along an
                              # edge that do not average down over its pixels. The fitted sigma alone covered 90 %
@@ -191,7 +194,7 @@ class EdgeRefiner:
         cu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx
         ok = np.isfinite(cu).all(axis=(1, 2))
         Hs = np.tile(np.eye(3), (n, 1, 1))
-        Hs[ok] = homographies(_SQUARE * m, cu[ok])
+        Hs[ok] = homographies(UNIT_SQUARE * m, cu[ok])
         # the module's smallest size in the image: a marker seen edge-on has long sides and a thin width
         mods = np.where(ok, module_px(Hs, m), 0.0)
         sides = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2)
@@ -229,7 +232,7 @@ class EdgeRefiner:
                     if ok[k]:
                         last[int(i)] = priors[k]
             if ok.any():
-                q = np.einsum("nij,kj->nki", Hs[ok], np.c_[_SQUARE * m, np.ones(4)])
+                q = np.einsum("nij,kj->nki", Hs[ok], np.c_[UNIT_SQUARE * m, np.ones(4)])
                 cu_new = q[..., :2] / q[..., 2:3] / fx
                 out[ok] = self.camera.project(np.concatenate([cu_new, np.ones(cu_new.shape[:-1] + (1,))], axis=-1))
                 moved = np.linalg.norm(out - corners, axis=2).max(axis=1)

@@ -1,6 +1,14 @@
 """Detection over a whole input: OpenCV's ArUco detector, then the edge-fit corner refinement, on all cores
 (threads), streaming: frames are decoded ahead and processed a few at a time, so memory does not grow with
 the video.
+
+With ``predict`` (``ram map``), a video is cut into segments of SEGMENT_FRAMES consecutive frames, each worked
+through by one thread: its first frame detected, each later one taking the markers refined in the frames
+before where their corners' constant velocity puts them, checked by their codes (``codes``), and refined
+from there as detected corners are. ArUco's detection was the largest cost of a mapping frame after the
+refinement (6.4 of 17 ms on the 450-frame webcam orbit); a marker coming into view waits at most a segment
+to be found, and a frame where the prediction loses markers is detected. Segments are cut by frame number,
+so the result does not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -13,14 +21,18 @@ import numpy as np
 from ramdesign.dictionaries import MarkerDictionary
 
 from mapper.camera import Camera
-from mapper.detection.corners import DETECTOR_SIGMA_PX, EdgeRefiner
+from mapper.detection.codes import cell_samples, codes_match_px
+from mapper.detection.corners import DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies
 from mapper.detection.video import VideoSource
+
+SEGMENT_FRAMES = 8           # frames a segment: the first detected, the others predicted
+EDGE_MARGIN_PX = 4.0         # predicted corners this close to the image border are not used
 
 
 @dataclass(frozen=True)
 class FrameDetections:
     """Markers found in one frame: ids (n,); corners (n,4,2) px, refined where ``refined`` (n,) else the
-    detector's; corners_cv (n,4,2) OpenCV's own; sigma_px (n,) each refined marker's corner standard
+    detector's; corners_cv (n,4,2) OpenCV's own (in a predicted frame, the predicted corners); sigma_px (n,) each refined marker's corner standard
     deviation (NaN where not refined); reason (n,) why not (``corners.REASONS``, 0 where refined);
     module_px (n,) each marker's smallest module in the image."""
 
@@ -33,6 +45,7 @@ class FrameDetections:
     reason: np.ndarray
     module_px: np.ndarray
     foreign: int = 0          # markers of the dictionary detected but left out (not in the design)
+    predicted: bool = False   # the markers were taken where the frames before predicted them, not detected
 
     def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, corners (n,4,2), sigma_px (n,)) to map with: the refined markers, and with ``unrefined`` the
@@ -71,7 +84,8 @@ def account(dets: list[FrameDetections]) -> dict:
     mods = np.concatenate([d.module_px for d in dets]) if dets else np.zeros(0)
     out = {"detections": n, "markers": len({int(i) for d in dets for i in d.ids}), "refined": refined,
            "unrefined": {REASONS[k]: int((reasons == k).sum()) for k in REASONS if (reasons == k).any()},
-           "not_in_design": sum(d.foreign for d in dets)}
+           "not_in_design": sum(d.foreign for d in dets), "frames": len(dets),
+           "frames_predicted": sum(d.predicted for d in dets)}
     small = np.isfinite(mods) & (reasons == 1)
     if small.any():
         out["unrefined_module_px"] = [float(mods[small].min()), float(mods[small].max())]
@@ -89,7 +103,10 @@ def describe_account(a: dict) -> str:
         parts.append(f"{k} unrefined ({why}{extra})")
     if a["not_in_design"]:
         parts.append(f"{a['not_in_design']} left out (ids not in the design)")
-    return ", ".join(parts)
+    line = ", ".join(parts)
+    if a.get("frames_predicted"):
+        line += f"; {a['frames_predicted']} of {a['frames']} frames tracked by prediction"
+    return line
 
 
 DETECTOR_CORNERS = ("subpix", "apriltag", "contour", "none")
@@ -127,16 +144,81 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
                            np.full(n, np.nan), foreign)
 
 
+def predict_markers(refiner: EdgeRefiner, gray: np.ndarray, track: dict[int, list[np.ndarray]]):
+    """(ids, corners (n,4,2) px) of the tracked markers whose codes show where the frames before put them:
+    ``track`` holds each marker's refined corners in the last one or two frames (oldest first); each is
+    tried at constant velocity, then where it last was."""
+    cam = refiner.camera
+    if not track:
+        return np.zeros(0, int), np.zeros((0, 4, 2))
+    ids = np.array(sorted(track), int)
+    guesses = [np.array([2 * track[i][-1] - track[i][0] for i in ids]), np.array([track[i][-1] for i in ids])]
+    m = refiner.dictionary.modules
+    s, t, r, c = cell_samples(m)
+    black = np.stack([refiner.cells(int(i))[r, c] for i in ids])
+    found = np.zeros(len(ids), bool)
+    out = np.zeros((len(ids), 4, 2))
+    for guess in guesses:
+        todo = ~found & np.all(guess >= EDGE_MARGIN_PX, axis=(1, 2)) \
+            & np.all(guess[..., 0] <= cam.width - 1 - EDGE_MARGIN_PX, axis=1) \
+            & np.all(guess[..., 1] <= cam.height - 1 - EDGE_MARGIN_PX, axis=1)
+        if not todo.any():
+            continue
+        # the cells through each marker's homography in undistorted coordinates, then into the image
+        xy = undistorted(cam, guess[todo])
+        Hs = homographies(UNIT_SQUARE, xy)
+        q = np.einsum("nij,kj->nki", Hs, np.c_[s, t, np.ones_like(s)])
+        uv = cam.project(np.concatenate([q[..., :2] / q[..., 2:3], np.ones(q.shape[:-1] + (1,))], axis=-1))
+        good = codes_match_px(gray, uv.reshape(len(xy), -1, 2), black[todo])
+        sel = np.flatnonzero(todo)[good]
+        found[sel] = True
+        out[sel] = guess[sel]
+    return ids[found], out[found]
+
+
+def undistorted(camera: Camera, corners_px: np.ndarray) -> np.ndarray:
+    from mapper.camera.rays import undistort_pixels
+
+    return undistort_pixels(camera, corners_px.reshape(-1, 2)).reshape(corners_px.shape)
+
+
+def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None,
+                   predict: bool) -> list[FrameDetections]:
+    """The frames ``items`` [(k, grey)] in order: each detected, or with ``predict`` (and a refiner) the first
+    detected and each later one predicted from the frames before (``predict_markers``), detected again when
+    the prediction finds fewer than two markers or loses a third of those refined in the frame before."""
+    out = []
+    track: dict[int, list[np.ndarray]] = {}
+    for k, gray in items:
+        fd = None
+        if predict and refiner is not None and len(track) >= 2:
+            ids, guess = predict_markers(refiner, gray, track)
+            if len(ids) >= max(2, (2 * len(track) + 2) // 3):
+                r = refiner.measure(gray, ids, guess)      # as detected corners: a guess can be a pixel off
+                # markers that would not refine where predicted are left to the next detection
+                keep = r.ok
+                if keep.sum() >= max(2, (2 * len(track) + 2) // 3):
+                    fd = FrameDetections(k, ids[keep], r.corners[keep], guess[keep], r.ok[keep], r.sigma_px[keep],
+                                         r.reason[keep], r.module_px[keep], predicted=True)
+        if fd is None:
+            fd = detect_one(k, gray, det, refiner, valid_ids)
+        out.append(fd)
+        track = {int(i): [*track.get(int(i), [])[-1:], c] for i, c, ok in zip(fd.ids, fd.corners, fd.refined) if ok}
+    return out
+
+
 def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary, *, workers: int | None = None,
                valid_ids: set[int] | None = None, refine: bool = True, progress: bool = True,
-               refiner: EdgeRefiner | None = None, detector_corners: str = "subpix") -> list[FrameDetections]:
+               refiner: EdgeRefiner | None = None, detector_corners: str = "subpix",
+               predict: bool = False) -> list[FrameDetections]:
     """Detect and refine markers in every frame of ``source``, in frame order, on ``workers`` threads
-    (default: every core, at most 8); ``detector_corners``: OpenCV's corner method (``make_detector``).
+    (default: every core, at most 8); ``detector_corners``: OpenCV's corner method (``make_detector``);
+    ``predict``: segments of frames tracked by prediction (module docstring; needs ``refine``).
 
     Threads, not processes: OpenCV's detector and the compiled refinement kernels release the GIL, so the
     threads run in parallel, while frames stay in this process's memory (no pipes to fill, no copies) and
     a Ctrl-C or an error stops everything at once, with no child process to reap or to hang on. Frames are
-    decoded ahead by the source's own thread; at most a few frames per worker are in flight.
+    decoded ahead by the source's own thread; at most a few segments per worker are in flight.
     """
     import cv2
 
@@ -146,24 +228,38 @@ def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary
     if refine and refiner is None:
         refiner = EdgeRefiner.for_camera(camera, dictionary)
     refiner = refiner if refine else None
+    predict = predict and refiner is not None
     cv2.setNumThreads(1)       # parallel over frames, not inside OpenCV: its pool would fight the workers
     bar = progress_bar(total=source.count, desc="detecting", enabled=progress)
+    segments = _segments(source, SEGMENT_FRAMES if predict else 1)
     try:
         if workers == 1:
             det = make_detector(dictionary, detector_corners)
             out = []
-            for k, g in source:
-                out.append(detect_one(k, g, det, refiner, valid_ids))
-                bar.update(1)
+            for seg in segments:
+                out += detect_segment(seg, det, refiner, valid_ids, predict)
+                bar.update(len(seg))
             return out
-        return _detect_threaded(source, dictionary, refiner, valid_ids, workers, bar, detector_corners)
+        return _detect_threaded(segments, dictionary, refiner, valid_ids, workers, bar, detector_corners, predict)
     finally:
         bar.close()
 
 
-def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar,
-                     detector_corners: str) -> list[FrameDetections]:
-    """``detect_all`` on worker threads fed from a bounded queue; results put back in frame order."""
+def _segments(source, n: int):
+    """The source's (k, grey) frames in lists of n consecutive frames (the last may be shorter)."""
+    seg = []
+    for item in source:
+        seg.append(item)
+        if len(seg) == n:
+            yield seg
+            seg = []
+    if seg:
+        yield seg
+
+
+def _detect_threaded(segments, dictionary, refiner, valid_ids, workers: int, bar, detector_corners: str,
+                     predict: bool) -> list[FrameDetections]:
+    """``detect_all`` on worker threads fed segments from a bounded queue; results put back in frame order."""
     import queue
     import threading
 
@@ -181,7 +277,7 @@ def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar,
             if item is None:
                 return
             try:
-                done.put(detect_one(*item, det, refiner, valid_ids))
+                done.put(detect_segment(item, det, refiner, valid_ids, predict))
             except BaseException as e:           # handed to the main thread, raised there
                 done.put(e)
                 stop.set()
@@ -193,7 +289,7 @@ def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar,
     results: dict[int, FrameDetections] = {}
 
     def collect(timeout: float | None):
-        """Move finished frames into ``results``; wait up to ``timeout`` s for the first (None: do not wait)."""
+        """Move finished segments into ``results``; wait up to ``timeout`` s for the first (None: do not wait)."""
         while True:
             try:
                 r = done.get(timeout=timeout) if timeout else done.get_nowait()
@@ -201,8 +297,9 @@ def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar,
                 return
             if isinstance(r, BaseException):
                 raise r
-            results[r.frame] = r
-            bar.update(1)
+            for fd in r:
+                results[fd.frame] = fd
+            bar.update(len(r))
             timeout = None
 
     def put(item) -> None:
@@ -214,8 +311,8 @@ def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar,
                 collect(None)
 
     try:
-        for item in source:
-            put(item)
+        for seg in segments:
+            put(seg)
             collect(None)
         for _ in threads:
             put(None)
@@ -223,7 +320,7 @@ def _detect_threaded(source, dictionary, refiner, valid_ids, workers: int, bar,
             collect(0.05)
         collect(None)
     finally:
-        stop.set()                   # on an error or Ctrl-C the workers finish their frame and leave
+        stop.set()                   # on an error or Ctrl-C the workers finish their segment and leave
         for th in threads:
             th.join(timeout=5.0)
     return [results[k] for k in sorted(results)]

@@ -68,7 +68,8 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         check_output_dir(Path(report), force=force, flag="--report ")
     valid = set(design_map.ids) if design_map is not None else None
 
-    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, refine=refine)
+    dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, refine=refine,
+                      predict=True)
     if len(dets) == 0:
         raise UserError(f"{input_spec}: no frame could be read")
     damaged = source.check_complete()

@@ -1,0 +1,53 @@
+"""Whether the image shows a marker's own code where a prediction puts it: the one check behind tracking by
+prediction, in ``ram estimate`` (markers predicted from the last poses) and in ``ram map`` (from the last
+frames' corners).
+
+The image is sampled four times a cell, a quarter module from each cell centre, and each sample compared
+with the colour its cell must have, thresholded halfway between the marker's own black and white samples.
+A prediction a quarter module or more off puts samples in the neighbouring cell wherever the colour
+changes, which breaks many of them; a clean check allows MAX_CELL_ERRORS (glare, a speck of dust).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_CELL_ERRORS = 2           # samples allowed to read wrong (glare, a speck); a misprediction breaks many
+MIN_CONTRAST = 12.0           # grey levels between the black and the white cells' means
+
+
+def cell_samples(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The sample points of an m x m marker (border included), four a cell: (s, t, row, col) each (4 m^2,),
+    s along TL->TR and t along TL->BL as fractions of the side, and the cell (row along TL->BL, col along
+    TL->TR) each lies in."""
+    cell, q = np.divmod(np.arange(m * m * 4), 4)
+    r, c = np.divmod(cell, m)
+    du, dv = np.array([-0.25, 0.25, -0.25, 0.25])[q], np.array([-0.25, -0.25, 0.25, 0.25])[q]
+    return (c + 0.5 + du) / m, (r + 0.5 + dv) / m, r, c
+
+
+def codes_match_px(gray: np.ndarray, uv: np.ndarray, black: np.ndarray) -> np.ndarray:
+    """(n,) bool: the image at each marker's sample points uv (n,S,2) px shows the colours black (n,S) bool
+    (True for black) asks for."""
+    if len(uv) == 0:
+        return np.zeros(0, bool)
+    v = bilinear(gray, uv)
+    nb, nw = black.sum(axis=1), (~black).sum(axis=1)
+    mean_b = np.where(black, v, 0).sum(axis=1) / np.maximum(nb, 1)
+    mean_w = np.where(~black, v, 0).sum(axis=1) / np.maximum(nw, 1)
+    thr = 0.5 * (mean_b + mean_w)[:, None]
+    errors = np.sum(np.where(black, v > thr, v < thr), axis=1)
+    return (nb > 0) & (nw > 0) & (mean_w - mean_b >= MIN_CONTRAST) & (errors <= MAX_CELL_ERRORS)
+
+
+def bilinear(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Grey levels at sub-pixel positions (pixel centres at integer coordinates), clamped to the image."""
+    H, W = gray.shape
+    x = np.clip(uv[..., 0], 0, W - 1.001)
+    y = np.clip(uv[..., 1], 0, H - 1.001)
+    x0, y0 = x.astype(int), y.astype(int)
+    fx, fy = x - x0, y - y0
+    g = gray.astype(np.float32, copy=False) if gray.dtype != np.uint8 else gray
+    a = g[y0, x0] * (1 - fx) + g[y0, x0 + 1] * fx
+    b = g[y0 + 1, x0] * (1 - fx) + g[y0 + 1, x0 + 1] * fx
+    return a * (1 - fy) + b * fy
