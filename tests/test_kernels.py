@@ -56,8 +56,16 @@ def test_pixel_selection_matches_the_oracle(frame):
         area = (box[1] - box[0]) * (box[3] - box[2])
         X, Y, V = np.empty(area), np.empty(area), np.empty(area)
         wide = ref.group_table(mid, wide=True)
-        n = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, wide, np.ones(28, np.int64), 8, 10.0,
-                                 X, Y, V)
+        poly = ref.outlines(H[None], fx, 8)[0]
+        n = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, poly, wide, np.ones(28, np.int64), 8,
+                                 10.0, X, Y, V)
+        # the outline only saves work: the whole box gives the same candidates
+        whole = np.array([[box[0] - 1, box[2] - 1], [box[1] + 1, box[2] - 1], [box[1] + 1, box[3] + 1],
+                          [box[0] - 1, box[3] + 1]], float)
+        X2, Y2, V2 = np.empty(area), np.empty(area), np.empty(area)
+        n2 = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, whole, wide, np.ones(28, np.int64), 8,
+                                  10.0, X2, Y2, V2)
+        assert n2 == n and np.array_equal(X2[:n], X[:n]) and np.array_equal(V2[:n], V[:n])
         Gr, B = np.empty(n, np.int64), np.empty(n)
         edge_groups.classify_points(X, Y, n, np.linalg.inv(H), ref.group_table(mid), 8, Gr, B)
         want = oracles.select(rays.x, rays.y, img, fx, H, box, ref.depths(mid), 8, corners.END_MODULES,

@@ -225,7 +225,8 @@ class EdgeRefiner:
                     if int(i) in last:
                         priors[k] = last[int(i)]
             bias, chi2, cov, passes = refine_kernel.refine_frame(
-                self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes, bank, which, mods, ok, params,
+                self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes, self.outlines(Hs, fx, m), bank,
+                which, mods, ok, params,
                 self.tone_invariant, caps, SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0, priors)
             if predicted:
                 for k, i in enumerate(ids):
@@ -243,6 +244,18 @@ class EdgeRefiner:
         cov = cov + SIGMA_FLOOR_PX ** 2 * np.eye(2)
         return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
                           np.where(ok, chi2, 0.0), passes, reason, mods)
+
+
+    def outlines(self, Hs: np.ndarray, fx: float, m: int) -> np.ndarray:
+        """(n,16,2) px: the outline of each marker's group table ([-1, m+1]^2 in modules, four points a side
+        so that lens distortion bends it little between them) in the image, where its candidates can be."""
+        a = np.linspace(-1.0, m + 1.0, 5)[:-1]
+        back = m - a                                   # the same points the other way, from m + 1
+        lo, hi = np.full(4, -1.0), np.full(4, m + 1.0)
+        uv1 = np.concatenate([np.c_[a, lo], np.c_[hi, a], np.c_[back, hi], np.c_[lo, back]])
+        q = np.einsum("nij,kj->nki", Hs, np.c_[uv1, np.ones(len(uv1))])
+        xy = q[..., :2] / q[..., 2:3] / fx
+        return self.camera.project(np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1))
 
 
 def module_px(Hs: np.ndarray, m: int) -> np.ndarray:

@@ -157,14 +157,35 @@ def group_areas(table, G):
 
 
 @njit
-def scan_box(rx, ry, gray, fx, Hinv, box, wide, strides, m, mod_px, X, Y, V):
+def row_span(poly, r, c0, c1):
+    """The columns [lo, hi) of row r that the closed polygon poly (P,2) px covers, widened by a pixel each
+    side and clipped to [c0, c1); (0, 0) when the row misses it."""
+    xmin, xmax = np.inf, -np.inf
+    P = poly.shape[0]
+    for i in range(P):
+        x1, y1 = poly[i, 0], poly[i, 1]
+        x2, y2 = poly[(i + 1) % P, 0], poly[(i + 1) % P, 1]
+        if (y1 <= r < y2) or (y2 <= r < y1):
+            x = x1 + (r - y1) * (x2 - x1) / (y2 - y1)
+            xmin, xmax = min(xmin, x), max(xmax, x)
+    if xmin > xmax:
+        return 0, 0
+    lo = max(c0, int(math.floor(xmin)) - 1)
+    hi = min(c1, int(math.ceil(xmax)) + 2)
+    return lo, max(lo, hi)
+
+
+@njit
+def scan_box(rx, ry, gray, fx, Hinv, box, poly, wide, strides, m, mod_px, X, Y, V):
     """The pixels of a marker's box whose marker coordinates (through Hinv) fall where ``wide`` (the marker's
     group table with widened windows, so that later passes' small moves stay inside it) holds a group,
     every strides[g]-th along group g's edge (big edges need not all their pixels): X, Y (undistorted px)
-    and V (grey level). Returns the count written."""
+    and V (grey level). Only the columns of each row inside ``poly`` (P,2) px are looked at: the image of
+    the table's square, half the box of a turned marker. Returns the count written."""
     p = 0
     for r in range(box[2], box[3]):
-        for c in range(box[0], box[1]):
+        c_lo, c_hi = row_span(poly, float(r), box[0], box[1])
+        for c in range(c_lo, c_hi):
             ux = rx[r, c] * fx
             uy = ry[r, c] * fx
             u, v = _to_marker(Hinv, ux, uy)

@@ -112,7 +112,7 @@ def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, p
 
 
 @njit(deps=DEPS)
-def refine_frame(rx, ry, gray, fx, Hs, boxes, bank, which, mods, ok, params, tone_invariant, caps, settle, accept,
+def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant, caps, settle, accept,
                  settle_first, priors):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
@@ -121,7 +121,8 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, bank, which, mods, ok, params, ton
     windows are already close, so a small first move is its noise); a marker whose last pass still moved
     ``accept`` px or more, and more than four times its corners' standard deviation, is not refined.
 
-    Hs (n,3,3) start and result; bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
+    Hs (n,3,3) start and result; boxes (n,4) and polys (n,P,2) where each marker's candidates may lie
+    (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
     (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
     seen; which (n,) each marker's row in them; ok (n,) in and out; priors (n,G,3) each marker's edge levels
     and log blur to start from (NaN: none; a tracked marker's from the frame before), and its result. Returns (bias (n,4) px, chi2 (n,),
@@ -147,7 +148,7 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, bank, which, mods, ok, params, ton
         for g in range(wide_areas.shape[1]):
             expected = wide_areas[w, g] * mods[i] * mods[i]
             strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
-        nc = scan_box(rx, ry, gray, fx, np.linalg.inv(H), box, wides[w], strides, m, mods[i], cX, cY, cV)
+        nc = scan_box(rx, ry, gray, fx, np.linalg.inv(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV)
         moved = np.inf
         noise = 0.0
         prior = priors[i].copy()

@@ -70,17 +70,17 @@ def corner_residuals(P: Problem, *, jacobians: bool = True):
     (fx fy cx cy k1 k2 p1 p2 k3), each in the (w, v) left-perturbation of its pose."""
     Rm, tm = P.R_m[P.obs_m], P.t_m[P.obs_m]
     Rf, tf = P.R_f[P.obs_f], P.t_f[P.obs_f]
-    q = np.einsum("oij,kj->oki", Rm, P.X)                     # R_m X   (O,4,3)
+    q = np.matmul(P.X, Rm.transpose(0, 2, 1))                 # R_m X   (O,4,3)
     pm = q + tm[:, None, :]
-    pc = np.einsum("oij,okj->oki", Rf, pm) + tf[:, None, :]
+    pc = np.matmul(pm, Rf.transpose(0, 2, 1)) + tf[:, None, :]
     if not jacobians:
         return project(pc, P.K, P.dist) - P.uv
     uv, Jp = project(pc, P.K, P.dist, jacobian=True)          # (O,4,2), (O,4,2,3)
     r = uv - P.uv
     # R_f <- Exp(w) R_f moves R_f p_m (not the translation): d p_c / d w = -[R_f p_m]x
-    Jf = np.concatenate([np.einsum("okab,okbc->okac", Jp, -skew(pc - tf[:, None, :])), Jp], axis=-1)
-    JpR = np.einsum("okab,obc->okac", Jp, Rf)
-    Jm = np.concatenate([np.einsum("okab,okbc->okac", JpR, -skew(q)), JpR], axis=-1)
+    Jf = np.concatenate([np.matmul(Jp, -skew(pc - tf[:, None, :])), Jp], axis=-1)
+    JpR = np.matmul(Jp.reshape(len(Rf), 8, 3), Rf).reshape(Jp.shape)
+    Jm = np.concatenate([np.matmul(JpR, -skew(q)), JpR], axis=-1)
     Ji = _intrinsics_jacobian(pc, P.K, P.dist) if P.refine_intrinsics else None
     return r, Jf, Jm, Ji
 
@@ -158,6 +158,19 @@ def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
 OBS_CHUNK = 4096     # observations whose Jacobians are held at once (about 4.6 KB each with their products)
 
 
+def _gram(A: np.ndarray, a: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(O,p,q): per observation, the sum over its corners k and axes r of a[o,k] A[o,k,r,:]^T B[o,k,r,:].
+    A batched matmul: numpy's three-operand einsum loops in C without BLAS, eight times slower here."""
+    O = len(a)
+    Aw = (A * a[:, :, None, None]).reshape(O, 8, -1)
+    return np.matmul(Aw.transpose(0, 2, 1), B.reshape(O, 8, -1))
+
+
+def _score(J: np.ndarray, wr: np.ndarray) -> np.ndarray:
+    """(O,p): per observation, J[o]^T wr[o] over its corners and axes."""
+    return np.matmul(wr.reshape(len(wr), 1, 8), J.reshape(len(J), 8, -1))[:, 0]
+
+
 def _rows(P: Problem, sl: slice) -> Problem:
     """The observations ``sl`` of ``P`` with its whole state (a view for accumulating in chunks)."""
     return Problem(P.obs_f[sl], P.obs_m[sl], P.uv[sl], P.X, P.R_m, P.t_m, P.R_f, P.t_f, P.K, P.dist, P.root,
@@ -183,26 +196,27 @@ def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
         a = Q.active.astype(float)[:, None] * w[sl]            # (O,4)
         cols, obs_f = cols_all[sl], Q.obs_f
         wr = a[..., None] * r                                  # weighted residuals (O,4,2)
-        np.add.at(U, obs_f, np.einsum("okrp,ok,okrq->opq", Jf, a, Jf))
-        np.add.at(bf, obs_f, np.einsum("okrp,okr->op", Jf, wr))
-        np.add.at(V, (cols[:, :, None], cols[:, None, :]), np.einsum("okrp,ok,okrq->opq", Jm, a, Jm))
-        np.add.at(bg, cols, np.einsum("okrp,okr->op", Jm, wr))
-        np.add.at(W, (obs_f[:, None], cols), np.einsum("okrp,ok,okrq->opq", Jm, a, Jf))
+        np.add.at(U, obs_f, _gram(Jf, a, Jf))
+        np.add.at(bf, obs_f, _score(Jf, wr))
+        np.add.at(V, (cols[:, :, None], cols[:, None, :]), _gram(Jm, a, Jm))
+        np.add.at(bg, cols, _score(Jm, wr))
+        np.add.at(W, (obs_f[:, None], cols), _gram(Jm, a, Jf))
         if nI:
-            V[np.ix_(ic, ic)] += np.einsum("okrp,ok,okrq->pq", Ji, a, Ji)
-            Vmi = np.einsum("okrp,ok,okrq->opq", Jm, a, Ji)    # (O,6,9)
+            V[np.ix_(ic, ic)] += _gram(Ji, a, Ji).sum(axis=0)
+            Vmi = _gram(Jm, a, Ji)                             # (O,6,9)
             np.add.at(V, (cols[:, :, None], ic[None, None, :]), Vmi)
             np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
-            bg[ic] += np.einsum("okrp,okr->p", Ji, wr)
-            np.add.at(W, (obs_f[:, None], ic[None, :]), np.einsum("okrp,ok,okrq->opq", Ji, a, Jf))
+            bg[ic] += _score(Ji, wr).sum(axis=0)
+            np.add.at(W, (obs_f[:, None], ic[None, :]), _gram(Ji, a, Jf))
         cost += float(np.sum(a[..., None] * r * r))
     V, bg, W = V[:G, :G], bg[:G], W[:, :G, :]
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)
     Vd = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
-    WU = np.einsum("fgi,fij->fgj", W, Uinv)                    # (F,G,6)
-    S = Vd - np.einsum("fgj,fhj->gh", WU, W)
-    rhs = bg - np.einsum("fgj,fj->g", WU, bf)
+    WU = np.matmul(W, Uinv)                                    # (F,G,6)
+    WU_g = WU.transpose(1, 0, 2).reshape(G, -1)                # (G, F*6): the sum over frames as one product
+    S = Vd - WU_g @ W.transpose(1, 0, 2).reshape(G, -1).T
+    rhs = bg - WU_g @ bf.ravel()
     return Normal(S, rhs, Uinv, W, bf, cost)
 
 
@@ -280,11 +294,11 @@ def cluster_covariance(P: Problem, w: np.ndarray, clusters: np.ndarray) -> np.nd
         Q = _rows(P, sl)
         r, _, Jm, Ji = corner_residuals(Q)
         wr = (Q.active.astype(float)[:, None] * w[sl])[..., None] * r
-        np.add.at(bgf, (Q.obs_f[:, None], cols_all[sl]), np.einsum("okrp,okr->op", Jm, wr))
+        np.add.at(bgf, (Q.obs_f[:, None], cols_all[sl]), _score(Jm, wr))
         if nI:
-            np.add.at(bgf, (Q.obs_f[:, None], np.arange(G - nI, G)[None, :]), np.einsum("okrp,okr->op", Ji, wr))
+            np.add.at(bgf, (Q.obs_f[:, None], np.arange(G - nI, G)[None, :]), _score(Ji, wr))
     bgf = bgf[:, :G]
-    s_f = bgf - np.einsum("fgi,fij,fj->fg", ne.W, ne.Uinv, ne.bf)      # reduced score per frame
+    s_f = bgf - np.matmul(ne.W, np.matmul(ne.Uinv, ne.bf[:, :, None]))[..., 0]     # reduced score per frame
     labels = np.unique(clusters)
     s_c = np.array([s_f[clusters == c].sum(axis=0) for c in labels])
     C = len(labels)
