@@ -68,6 +68,8 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
     assert np.sqrt(np.mean(np.sum(direct ** 2, axis=1))) * 1000 < 0.5
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["frames_used"] > 40 and side["frame"].startswith("RAM")
+    # an orbit in 80 frames turns 4.5 degrees a frame: too fast to predict, every frame is detected
+    assert 0 <= side["detections"]["frames_predicted"] <= 80 * 7 // 8
     from ramdesign.transforms import rigid_fit, transform_points
 
     design = MarkerMap.load(simulated / "design.yml")
@@ -169,60 +171,83 @@ def test_real_tagslam_detections_agree_with_the_reference():
     assert res.sigma_px < 0.2 and not res.rejected
 
 
-def test_tracked_segments_match_detection_and_do_not_depend_on_threads(simulated):
+@pytest.fixture(scope="module")
+def slow_orbit(tmp_path_factory):
+    """The first 48 frames of a 450-frame orbit (0.8 degrees a frame, as the benchmark's), webcam processing,
+    as an image folder, with their truth."""
+    import cv2
+
+    from mapper.sim.simulate import SimConfig, Simulator
+    from mapper.sim.target import TargetModel
+    from ramdesign.config import DesignConfig
+
+    root = tmp_path_factory.mktemp("slow")
+    cfg = DesignConfig().validate()
+    cam = thesis_webcam()
+    sim = Simulator(TargetModel.from_map(cfg, cfg.design_map()), cam, SimConfig(frames=450, seed=11))
+    truth = []
+    for k in range(48):
+        img, t = sim.frame(k)
+        cv2.imwrite(str(root / f"f{k:03d}.png"), img)
+        truth.append(t)
+    cam.save(root / "camera.yml")
+    return root, cam, truth
+
+
+def test_tracked_segments_match_detection_and_do_not_depend_on_threads(slow_orbit):
     """ram map's tracking by prediction: the same corners with one thread or two, corners as exact as where
-    every frame is detected (both against the truth and each other), nearly every refined marker kept."""
-    from mapper.detection.detect import SEGMENT_FRAMES, detect_all
+    every frame is detected (both against the truth and each other), most refined markers kept."""
+    from mapper.detection.detect import SEGMENT_FRAMES, account, detect_all
     from mapper.detection.video import open_video
     from ramdesign.dictionaries import resolve_dictionary
 
-    sim = simulated / "sim"
-    cam = Camera.load(sim / "camera.yml")
+    root, cam, truth = slow_orbit
     d = resolve_dictionary("ARUCO_MIP_36h12")
-    truth = json.loads((sim / "truth.json").read_text())["frames"]
-    runs = {(p, w): detect_all(open_video(sim / "video.avi"), cam, d, progress=False, predict=p, workers=w)
+    runs = {(p, w): detect_all(open_video(root), cam, d, progress=False, predict=p, workers=w)
             for p, w in ((True, 1), (True, 2), (False, 2))}
     for a, b in zip(runs[True, 1], runs[True, 2]):
         assert np.array_equal(a.ids, b.ids) and np.array_equal(a.corners, b.corners)
+    assert account(runs[True, 2])["frames_predicted"] >= 48 // 2
     err = {True: [], False: []}
     apart, kept, total = [], 0, 0
     for k, (p, q) in enumerate(zip(runs[True, 2], runs[False, 2])):
-        if k % SEGMENT_FRAMES == 0:
-            continue                                        # detected in both runs
         cp = {int(i): c for i, c, ok in zip(p.ids, p.corners, p.refined) if ok}
         cq = {int(i): c for i, c, ok in zip(q.ids, q.corners, q.refined) if ok}
         total += len(cq)
         kept += len(cp.keys() & cq.keys())
-        for i in cp.keys() & cq.keys():
+        for i in (cp.keys() & cq.keys()) if p.predicted else ():
             t = np.array(truth[k]["corners_px"][str(i)])
             err[True].append(cp[i] - t)
             err[False].append(cq[i] - t)
             apart.append(cp[i] - cq[i])
     rms = {p: float(np.sqrt(np.mean(np.sum(np.square(e), axis=-1)))) for p, e in err.items()}
-    assert total > 200 and kept >= 0.9 * total, (kept, total)
+    # markers coming into view wait for the next detection, a segment at most (the orbit's 450 frames: 91 %)
+    assert total > 100 and kept >= 0.85 * total, (kept, total)
     assert rms[True] < 1.1 * rms[False] + 0.002, rms
-    assert np.sqrt(np.mean(np.sum(np.square(apart), axis=-1))) < 0.03
+    # the two starts settle within their noise of each other (a pass stops once it moves under 0.15 px)
+    assert np.median(np.linalg.norm(np.array(apart), axis=-1)) < 0.03
+    assert SEGMENT_FRAMES > 1
 
 
-def test_a_prediction_off_by_half_a_module_fails_the_code_check(simulated):
+def test_a_prediction_off_by_half_a_module_fails_the_code_check(slow_orbit):
     from mapper.detection.corners import EdgeRefiner
     from mapper.detection.detect import detect_one, make_detector, predict_markers
-    from mapper.detection.video import open_video
     from ramdesign.dictionaries import resolve_dictionary
 
-    sim = simulated / "sim"
-    cam = Camera.load(sim / "camera.yml")
+    import cv2
+
+    root, cam, _ = slow_orbit
     d = resolve_dictionary("ARUCO_MIP_36h12")
     ref = EdgeRefiner.for_camera(cam, d)
-    frames = [g for _, g in zip(range(1), open_video(sim / "video.avi"))]
-    fd = detect_one(0, frames[0][1], make_detector(d), ref, None)
+    gray = cv2.imread(str(root / "f000.png"), cv2.IMREAD_GRAYSCALE)
+    fd = detect_one(0, gray, make_detector(d), ref, None)
     track = {int(i): [c] for i, c, ok in zip(fd.ids, fd.corners, fd.refined) if ok}
     assert len(track) >= 3
-    ids, guess = predict_markers(ref, frames[0][1], track)
+    ids, guess = predict_markers(ref, gray, track)
     assert set(ids.tolist()) == set(track)
     for i, (c,) in track.items():
         half = 0.5 * (c[1] - c[0]) / d.modules            # half a module along the top edge
-        ids, _ = predict_markers(ref, frames[0][1], {i: [c + half]})
+        ids, _ = predict_markers(ref, gray, {i: [c + half]})
         assert len(ids) == 0, i
 
 

@@ -186,12 +186,16 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
                    predict: bool) -> list[FrameDetections]:
     """The frames ``items`` [(k, grey)] in order: each detected, or with ``predict`` (and a refiner) the first
     detected and each later one predicted from the frames before (``predict_markers``), detected again when
-    the prediction finds fewer than two markers or loses a third of those refined in the frame before."""
+    the prediction finds fewer than two markers or loses a third of those refined in the frame before, and
+    after two such frames in a row, to the segment's end."""
     out = []
     track: dict[int, list[np.ndarray]] = {}
+    misses = 0
     for k, gray in items:
         fd = None
-        if predict and refiner is not None and len(track) >= 2:
+        # two misses in a row: a jerky hand-held video (corners 20 px off their constant velocity, where the code
+        # check allows a quarter module): the rest of the segment is detected without trying
+        if predict and refiner is not None and len(track) >= 2 and misses < 2:
             ids, guess = predict_markers(refiner, gray, track)
             # a lost marker has usually turned away or left, but detection also finds those coming into view:
             # detecting when a third is lost keeps 1948 refined markers of the orbit's 2402 detections, 1487
@@ -205,7 +209,10 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
                     fd = FrameDetections(k, ids[keep], r.corners[keep], guess[keep], r.ok[keep], r.sigma_px[keep],
                                          r.reason[keep], r.module_px[keep], predicted=True)
         if fd is None:
+            misses += predict and len(track) >= 2
             fd = detect_one(k, gray, det, refiner, valid_ids)
+        else:
+            misses = 0
         out.append(fd)
         track = {int(i): [*track.get(int(i), [])[-1:], c] for i, c, ok in zip(fd.ids, fd.corners, fd.refined) if ok}
     return out

@@ -156,6 +156,7 @@ def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
 
 
 OBS_CHUNK = 4096     # observations whose Jacobians are held at once (about 4.6 KB each with their products)
+FRAME_CHUNK = 1024   # frames whose W U^-1 blocks are held at once (a copy of W would be 35 MB at 10000 frames)
 
 
 def _gram(A: np.ndarray, a: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -213,10 +214,12 @@ def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)
     Vd = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
-    WU = np.matmul(W, Uinv)                                    # (F,G,6)
-    WU_g = WU.transpose(1, 0, 2).reshape(G, -1)                # (G, F*6): the sum over frames as one product
-    S = Vd - WU_g @ W.transpose(1, 0, 2).reshape(G, -1).T
-    rhs = bg - WU_g @ bf.ravel()
+    S, rhs = Vd, bg.copy()
+    for f0 in range(0, F, FRAME_CHUNK):          # W U^-1 W^T over frames as products of (G, 6 k) blocks
+        fs = slice(f0, f0 + FRAME_CHUNK)
+        WU = np.matmul(W[fs], Uinv[fs]).transpose(1, 0, 2).reshape(G, -1)
+        S -= WU @ W[fs].transpose(1, 0, 2).reshape(G, -1).T
+        rhs -= WU @ bf[fs].ravel()
     return Normal(S, rhs, Uinv, W, bf, cost)
 
 
