@@ -15,7 +15,9 @@ import numpy as np
 
 from mapper.camera import undistort_kernel
 from mapper.camera.undistort_kernel import distort_one
+from mapper import small_linalg
 from mapper.jit import njit
+from mapper.small_linalg import matmul, solve
 from mapper.solve import robust
 from mapper.solve.robust import huber_weight
 
@@ -69,7 +71,7 @@ def _rodrigues(w):
     k0, k1, k2 = w[0] / th, w[1] / th, w[2] / th
     Kx[0, 1], Kx[0, 2], Kx[1, 2] = -k2, k1, -k0
     Kx[1, 0], Kx[2, 0], Kx[2, 1] = k2, -k1, k0
-    return np.eye(3) + math.sin(th) * Kx + (1.0 - math.cos(th)) * (Kx @ Kx)
+    return np.eye(3) + math.sin(th) * Kx + (1.0 - math.cos(th)) * matmul(Kx, Kx)
 
 
 def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
@@ -99,8 +101,8 @@ def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
         D = A.copy()
         for a in range(6):
             D[a, a] += lam * A[a, a] + 1e-12
-        step = -np.linalg.solve(D, g)
-        Rn = _rodrigues(step[:3]) @ R
+        step = -solve(D, g)
+        Rn = matmul(_rodrigues(step[:3]), R)
         tn = t + step[3:]
         _residuals(Rn, tn, obj, img, K, d, rn, Jn)
         cn = 0.0
@@ -126,8 +128,8 @@ def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
     return R, t, A, r
 
 
-DEPS = (undistort_kernel, robust)
+DEPS = (undistort_kernel, robust, small_linalg)
 _project_one = njit(_project_one, deps=DEPS)
 _residuals = njit(_residuals, deps=DEPS)
-_rodrigues = njit(_rodrigues)
+_rodrigues = njit(_rodrigues, deps=(small_linalg,))
 pose_kernel = njit(_pose_lm, deps=DEPS)

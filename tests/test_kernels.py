@@ -206,3 +206,22 @@ def test_kernel_cache_is_keyed_by_the_files_it_calls(tmp_path):
     d1 = jit._cache_dir([str(a), str(b)])
     assert d0 != d1 and d0.startswith(str(tmp_path))
     assert jit._cache_dir([str(a), str(b)]) == d1
+
+
+def test_small_linear_algebra_matches_numpy(rng):
+    from mapper import small_linalg as L
+
+    for n in (3, 5, 12):
+        A, b, B = rng.normal(size=(n, n)), rng.normal(size=n), rng.normal(size=(n, 4))
+        np.testing.assert_allclose(L.solve(A, b), np.linalg.solve(A, b), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(L.solve(A, B), np.linalg.solve(A, B), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(L.inv(A), np.linalg.inv(A), rtol=1e-9, atol=1e-12)
+    A = rng.normal(size=(3, 3))
+    np.testing.assert_allclose(L.inv3(A), np.linalg.inv(A), rtol=1e-12, atol=1e-14)
+    J = rng.normal(size=(20, 12))
+    np.testing.assert_allclose(L.gram(J, 15), J[:15].T @ J[:15], atol=1e-12)
+    np.testing.assert_allclose(L.tmatvec(J, np.arange(20.0), 15), J[:15].T @ np.arange(15.0), atol=1e-12)
+    np.testing.assert_allclose(L.matmul(J[:5], J[:12].T.copy()), J[:5] @ J[:12].T, atol=1e-12)
+    # pivoting: a zero on the diagonal is no obstacle
+    P = np.array([[0.0, 1.0, 2.0], [1.0, 0.0, 3.0], [4.0, 5.0, 0.0]])
+    np.testing.assert_allclose(L.solve(P, np.ones(3)), np.linalg.solve(P, np.ones(3)), rtol=1e-12)

@@ -14,7 +14,9 @@ import math
 
 import numpy as np
 
+from mapper import small_linalg
 from mapper.jit import njit
+from mapper.small_linalg import inv
 
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 INV_SQRT2 = 1.0 / math.sqrt(2.0)
@@ -195,7 +197,7 @@ def levels(v, starts, counts, lo_q, hi_q):
     return lo, hi
 
 
-@njit
+@njit(deps=(small_linalg,))
 def line_statistics(x, y, starts, counts, P, C, AA):
     """Per fitted group: the standard deviations of its line's distance at the centroid of its pixels and of
     its angle (from the fit's normal equations AA (G,5,5), scaled by the residual variance), and that
@@ -209,7 +211,7 @@ def line_statistics(x, y, starts, counts, P, C, AA):
         A = AA[k].copy()
         for a in range(5):
             A[a, a] = A[a, a] * (1.0 + 1e-9) + 1e-6     # a degenerate fit (no slope left) stays invertible
-        Ai = np.linalg.inv(A)
+        Ai = inv(A)
         s2 = C[k] / max(n - 5, 1)
         c, s = math.cos(P[k, 0]), math.sin(P[k, 0])
         mx = 0.0

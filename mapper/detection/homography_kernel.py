@@ -14,12 +14,16 @@ import math
 
 import numpy as np
 
+from mapper import small_linalg
 from mapper.detection import edge_groups
 from mapper.detection.edge_groups import marker_line
 from mapper.jit import njit
+from mapper.small_linalg import gram, inv, inv3, matmul, solve, tmatvec
+
+DEPS = (edge_groups, small_linalg)
 
 
-@njit(deps=(edge_groups,))
+@njit(deps=DEPS)
 def _H_of(q):
     H = np.empty((3, 3))
     H[0, 0], H[0, 1], H[0, 2] = q[0], q[1], q[2]
@@ -28,12 +32,12 @@ def _H_of(q):
     return H
 
 
-@njit(deps=(edge_groups,))
+@njit(deps=DEPS)
 def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, out):
     """Normalised residuals of fitted lines against the marker lines imaged by H = H(q[:8]) and moved by the
     tone bias q[8 + side] towards the dark side: per used group, its centroid's distance and its angle.
     A side without an inner edge takes the mean bias of the sides with one. Returns the count written."""
-    Hi = np.linalg.inv(_H_of(q))
+    Hi = inv3(_H_of(q))
     dmean = 0.0
     cnt = 0.0
     for t in range(4):
@@ -58,7 +62,7 @@ def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, out):
     return n
 
 
-@njit(deps=(edge_groups,))
+@njit(deps=DEPS)
 def homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H0, iterations, reject):
     """Gauss-Newton for H (8 parameters, marker modules -> undistorted px) and the tone bias of each side (4)
     from the fitted lines; inner lines whose normalised residual exceeds ``reject`` are dropped one at a time
@@ -88,13 +92,13 @@ def homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H0, iterations, reject)
                 line_residuals(q2, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, rn)
                 for i in range(nres):
                     J[i, p] = (rn[i] - r[i]) / h
-            A = J[:nres].T @ J[:nres]
-            gv = J[:nres].T @ r[:nres]
+            A = gram(J, nres)
+            gv = tmatvec(J, r, nres)
             for p in range(12):
                 A[p, p] += 1e-12 * (1.0 + A[p, p])
                 if p >= 8 and has_inner[p - 8] == 0:
                     A[p, p] += 1.0                     # that side's bias is tied to the others'
-            step = np.linalg.solve(A, -gv)
+            step = solve(A, -gv)
             q = q + step
             nres = line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, r)
             if np.max(np.abs(step[:6])) < 1e-6 and np.max(np.abs(step[8:])) < 1e-6:
@@ -116,7 +120,7 @@ def homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H0, iterations, reject)
     return _H_of(q), q[8:12].copy(), use, chi2 / max(nres, 1), A
 
 
-@njit(deps=(edge_groups,))
+@njit(deps=DEPS)
 def corners_of(H, m, out):
     for i in range(4):
         u = m * 1.0 if (i == 1 or i == 2) else 0.0
@@ -126,11 +130,11 @@ def corners_of(H, m, out):
         out[i, 1] = (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / w
 
 
-@njit(deps=(edge_groups,))
+@njit(deps=DEPS)
 def corner_covariance(H, JtJ, chi2, m):
     """(4,2,2) covariance of the four corners (undistorted px) from the homography's part of the solve's
     normal equations, scaled up by the residuals when they exceed their model (chi2 > 1)."""
-    cov_q = np.linalg.inv(JtJ)[:8, :8] * max(chi2, 1.0)
+    cov_q = inv(JtJ)[:8, :8] * max(chi2, 1.0)
     base = np.zeros((4, 2))
     corners_of(H, m, base)
     Jc = np.zeros((8, 8))
@@ -148,7 +152,7 @@ def corner_covariance(H, JtJ, chi2, m):
         for i in range(4):
             Jc[2 * i, p] = (moved[i, 0] - base[i, 0]) / h
             Jc[2 * i + 1, p] = (moved[i, 1] - base[i, 1]) / h
-    C = Jc @ cov_q @ Jc.T
+    C = matmul(matmul(Jc, cov_q), Jc.T.copy())
     out = np.zeros((4, 2, 2))
     for i in range(4):
         out[i, 0, 0], out[i, 0, 1] = C[2 * i, 2 * i], C[2 * i, 2 * i + 1]

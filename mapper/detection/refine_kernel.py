@@ -13,9 +13,11 @@ from mapper.detection import edge_groups, edgefit_kernel, homography_kernel
 from mapper.detection.edge_groups import TABLE_STEP, bucket, classify_points, marker_line, scan_box
 from mapper.detection.edgefit_kernel import fit_edges, levels, line_statistics
 from mapper.detection.homography_kernel import corner_covariance, corners_of, homography_solve
+from mapper import small_linalg
 from mapper.jit import njit
+from mapper.small_linalg import inv3
 
-DEPS = (edge_groups, edgefit_kernel, homography_kernel)
+DEPS = (edge_groups, edgefit_kernel, homography_kernel, small_linalg)
 
 
 @njit(deps=DEPS)
@@ -28,7 +30,7 @@ def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, p
     min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
     G = 4 * (m - 1)
     fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior)
-    Hinv = np.linalg.inv(H)
+    Hinv = inv3(H)
     Gr = np.empty(nc, np.int64)
     B = np.empty(nc)
     classify_points(cX, cY, nc, Hinv, table, m, Gr, B)
@@ -148,7 +150,7 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
         for g in range(wide_areas.shape[1]):
             expected = wide_areas[w, g] * mods[i] * mods[i]
             strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
-        nc = scan_box(rx, ry, gray, fx, np.linalg.inv(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV)
+        nc = scan_box(rx, ry, gray, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV)
         moved = np.inf
         noise = 0.0
         prior = priors[i].copy()
