@@ -274,7 +274,7 @@ def _detect_threaded(segments, dictionary, refiner, valid_ids, workers: int, bar
     import queue
     import threading
 
-    todo: queue.Queue = queue.Queue(maxsize=2 * workers)      # bounded: memory does not grow with the video
+    todo: queue.Queue = queue.Queue(maxsize=workers)      # bounded: memory does not grow with the video
     done: queue.Queue = queue.Queue()
     stop = threading.Event()
 

@@ -24,10 +24,11 @@ import numpy as np
 from ramdesign.errors import UserError
 
 T = TypeVar("T")
-# frames decoded ahead, at most (52 frames of 720p grey, 6 of 4K): decoding (2.8 ms a 720p frame) outruns
-# detection (9 ms a frame on 2 cores) and tracking (3.3 ms), so the queue only absorbs jitter; at 256 MiB it
-# filled up: ram map peaked at 483 MiB, 287 MiB now (/usr/bin/time, 450-frame orbit)
-PREFETCH_BYTES = 48 * 2**20
+# frames decoded ahead, at most (26 frames of 720p grey, 3 of 4K): decoding (3 ms a 720p frame) outruns
+# detection (7 ms a frame on 2 cores) and tracking (2.8 ms), so the queue only absorbs jitter, and ram map's
+# workers hold segments of frames of their own. At 256 MiB it filled up: ram map peaked at 483 MiB; 48 MiB:
+# 337 MiB, 24 MiB: 299 MiB at the same speed (/usr/bin/time, 450-frame orbit)
+PREFETCH_BYTES = 24 * 2**20
 IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 
 
