@@ -47,18 +47,7 @@ def matmul(A, B):
 @njit
 def gram(J, n):
     """J[:n].T @ J[:n]."""
-    k = J.shape[1]
-    out = np.zeros((k, k))
-    for r in range(n):
-        for i in range(k):
-            a = J[r, i]
-            if a != 0.0:
-                for j in range(i, k):
-                    out[i, j] += a * J[r, j]
-    for i in range(k):
-        for j in range(i):
-            out[i, j] = out[j, i]
-    return out
+    return matmul(J[:n].T.copy(), J[:n])
 
 
 @njit

@@ -1,0 +1,107 @@
+"""Which step of a camera's processing moves our corners: each step of the webcam profile alone, rendered
+in-process at five static stations (1.15-1.91 m), against the simulator's exact corners.
+
+The score separates what repeats from what averages out: a marker's mean error over the frames of its
+station (its bias: what a static robot pose keeps, and what sets the worst station barycentre in
+``bench_estimate.py``), and the frame-to-frame scatter about that mean (its noise). ``--no-noise`` renders
+without sensor noise, so that what is left is the processing itself. Steps: the tone curve with its black
+pedestal, Bayer mosaic with bilinear or OpenCV's edge-aware demosaicing, the unsharp mask, JPEG quality 80,
+and all of them (the webcam profile); ``--grey rgb`` makes the grey image (R + 2G + B) / 4 from the colour
+frame instead of the JPEG luma (a test of whether demosaicing's error comes from the luma's unequal red and
+blue weights).
+
+    python bench/bench_ablation.py [--frames 40] [--no-noise] [--grey luma|rgb] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+
+def variants():
+    from mapper.sim.camera_processing import PROFILES, CameraProcessing
+
+    web = PROFILES["webcam"]
+    return {"linear": (CameraProcessing("linear"), 100),
+            "tone curve": (CameraProcessing("tone", web.tone), 100),
+            "Bayer, bilinear": (CameraProcessing("bayer", bayer=True, demosaic="bilinear"), 100),
+            "Bayer, edge-aware": (CameraProcessing("bayer_ea", bayer=True, demosaic="edge_aware"), 100),
+            "unsharp mask": (CameraProcessing("sharpen", sharpen_amount=web.sharpen_amount,
+                                              sharpen_sigma_px=web.sharpen_sigma_px), 100),
+            "JPEG 80": (CameraProcessing("jpeg"), web.jpeg_quality),
+            "webcam (all)": (web, web.jpeg_quality)}
+
+
+def grey_of(img: np.ndarray, quality: int, mode: str) -> np.ndarray:
+    import cv2
+
+    from mapper.sim.camera_processing import jpeg_roundtrip
+
+    if mode == "luma" or img.ndim == 2:
+        return jpeg_roundtrip(img, quality)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR).astype(np.float32)
+    g = (bgr[..., 0] + 2 * bgr[..., 1] + bgr[..., 2]) / 4
+    return np.clip(np.rint(g), 0, 255).astype(np.uint8)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=40, help="frames in all, shared by the five stations")
+    ap.add_argument("--no-noise", action="store_true")
+    ap.add_argument("--grey", choices=("luma", "rgb"), default="luma")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+
+    from mapper.camera import thesis_webcam
+    from mapper.detection.corners import EdgeRefiner
+    from mapper.detection.detect import detect_one, make_detector
+    from mapper.sim.simulate import SimConfig, Simulator
+    from mapper.sim.target import TargetModel
+    from ramdesign.config import DesignConfig
+
+    cfg = DesignConfig().validate()
+    cam = thesis_webcam()
+    noise = dict(noise_sigma_dn=0.0, shot_noise_dn=0.0) if args.no_noise else {}
+    sim = Simulator(TargetModel.from_map(cfg, cfg.design_map()), cam,
+                    SimConfig(trajectory="stations", frames=args.frames, seed=3, **noise))
+    ref = EdgeRefiner.for_camera(cam, cfg.dict_info)
+    det = make_detector(cfg.dict_info)
+    out = {"frames": args.frames, "noise": not args.no_noise, "grey": args.grey, "steps": {}}
+    for name, (proc, quality) in variants().items():
+        sim.processing, sim._wb_gains = proc, np.ones(3)         # exact white balance: the step alone
+        errs: dict[tuple[int, int], list] = {}
+        for k in range(len(sim)):
+            img, truth = sim.camera_image(k)
+            fd = detect_one(k, grey_of(img, quality, args.grey), det, ref, None)
+            for i, c, ok, mod in zip(fd.ids, fd.corners, fd.refined, fd.module_px):
+                t = truth["corners_px"].get(str(i))
+                if ok and t is not None:
+                    errs.setdefault((truth.get("station", 0), int(i)), []).append((c - np.array(t), mod))
+        bias, scatter, big = [], [], []
+        for v in errs.values():
+            e = np.array([x[0] for x in v])
+            b = e.mean(axis=0)
+            bias.append(np.sqrt(np.mean(np.sum(b ** 2, axis=1))))
+            scatter.append(np.sqrt(np.mean(np.sum((e - b) ** 2, axis=2))))
+            big.append(np.mean([x[1] for x in v]) >= 4.0)
+        bias, scatter, big = np.array(bias), np.array(scatter), np.array(big)
+        rms = lambda x: float(np.sqrt(np.mean(x ** 2))) if len(x) else float("nan")   # noqa: E731
+        out["steps"][name] = {"markers": len(bias), "bias_rms_px": rms(bias), "bias_rms_px_modules_4px_up": rms(bias[big]),
+                              "noise_rms_px": rms(scatter)}
+        r = out["steps"][name]
+        print(f"{name:18s} {r['markers']:3d} markers  bias {r['bias_rms_px']:.4f} px (modules >= 4 px "
+              f"{r['bias_rms_px_modules_4px_up']:.4f})  noise {r['noise_rms_px']:.4f} px", file=sys.stderr, flush=True)
+    print(json.dumps(out, indent=2))
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
