@@ -240,6 +240,7 @@ def solve(P: Problem, *, delta_px: float = 1.0, iterations: int = 50, tol: float
     w = huber_weights(P, r, delta_px)
     history = []
     for it in range(iterations):
+        ne = None                 # the last iteration's blocks go before the next are made (2 x 35 MiB at 10000 frames)
         ne = normal_equations(P, w, lam)
         try:
             dg = -np.linalg.solve(ne.S, ne.rhs)

@@ -116,6 +116,7 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         views += ippe_views(camera, f, ids, c, cfg.marker_m)
     marker_ids = sorted({v.marker for v in views})
     root, poses, edges = build_initial_map(views, marker_ids, camera, cfg.marker_m)
+    del views, edges          # not needed past the initial map: their 50 000 poses are 30 MiB at 10000 frames
     t_init = time.perf_counter()
 
     decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg)
