@@ -39,8 +39,15 @@ def skew(p: np.ndarray) -> np.ndarray:
 
 
 def R_from_r(r: np.ndarray) -> np.ndarray:
-    """(3,3) rotation from a (3,) Rodrigues vector (angle = norm, radians)."""
+    """(...,3,3) rotations from (...,3) Rodrigues vectors (angle = norm, radians)."""
     r = np.asarray(r, float)
+    if r.ndim > 1:                            # a batch (a bundle adjustment's frame steps) in one pass
+        th = np.linalg.norm(r, axis=-1)[..., None, None]
+        small = th < 1e-12
+        safe = np.where(small, 1.0, th)
+        K = skew(r)
+        return (np.eye(3) + np.where(small, 1.0, np.sin(th) / safe) * K
+                + np.where(small, 0.0, (1 - np.cos(th)) / safe ** 2) * (K @ K))
     th = np.linalg.norm(r)
     if th < 1e-12:
         K = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])

@@ -112,3 +112,13 @@ def test_rejects_bad_edge():
         cut_rhombicuboctahedron(0.0)
     with pytest.raises(ValueError, match="positive"):
         cut_rhombicuboctahedron(float("nan"))
+
+
+def test_batched_rotations_equal_one_at_a_time(rng):
+    from ramdesign.transforms import R_from_r, r_from_R
+
+    w = np.r_[rng.normal(0, 0.8, (20, 3)), rng.normal(0, 1e-14, (3, 3)), np.zeros((1, 3))]
+    R = R_from_r(w)
+    assert R.shape == (24, 3, 3) and R_from_r(np.zeros((0, 3))).shape == (0, 3, 3)
+    np.testing.assert_allclose(R, np.array([R_from_r(x) for x in w]), atol=1e-15)
+    np.testing.assert_allclose(np.array([r_from_R(x) for x in R[:20]]), w[:20], atol=1e-9)

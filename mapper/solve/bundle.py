@@ -28,7 +28,7 @@ INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
 def _exp_batch(w: np.ndarray) -> np.ndarray:
-    return np.array([R_from_r(x) for x in w]) if len(w) else np.zeros((0, 3, 3))
+    return R_from_r(w.reshape(-1, 3))
 
 
 @dataclass
