@@ -31,6 +31,7 @@ fit, or its edges disagree (chi2); it is then used with the detector's corners a
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -233,7 +234,7 @@ class EdgeRefiner:
                     if ok[k]:
                         last[int(i)] = priors[k]
             if ok.any():
-                q = np.einsum("nij,kj->nki", Hs[ok], np.c_[UNIT_SQUARE * m, np.ones(4)])
+                q = np.einsum("nij,kj->nki", Hs[ok], _corner_points(m))
                 cu_new = q[..., :2] / q[..., 2:3] / fx
                 out[ok] = self.camera.project(np.concatenate([cu_new, np.ones(cu_new.shape[:-1] + (1,))], axis=-1))
                 moved = np.linalg.norm(out - corners, axis=2).max(axis=1)
@@ -249,13 +250,25 @@ class EdgeRefiner:
     def outlines(self, Hs: np.ndarray, fx: float, m: int) -> np.ndarray:
         """(n,16,2) px: the outline of each marker's group table ([-1, m+1]^2 in modules, four points a side
         so that lens distortion bends it little between them) in the image, where its candidates can be."""
-        a = np.linspace(-1.0, m + 1.0, 5)[:-1]
-        back = m - a                                   # the same points the other way, from m + 1
-        lo, hi = np.full(4, -1.0), np.full(4, m + 1.0)
-        uv1 = np.concatenate([np.c_[a, lo], np.c_[hi, a], np.c_[back, hi], np.c_[lo, back]])
-        q = np.einsum("nij,kj->nki", Hs, np.c_[uv1, np.ones(len(uv1))])
+        q = np.einsum("nij,kj->nki", Hs, _outline_points(m))
         xy = q[..., :2] / q[..., 2:3] / fx
         return self.camera.project(np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1))
+
+
+@functools.lru_cache(maxsize=None)
+def _outline_points(m: int) -> np.ndarray:
+    """(16,3) homogeneous marker points around [-1, m+1]^2, in order (``EdgeRefiner.outlines``)."""
+    a = np.linspace(-1.0, m + 1.0, 5)[:-1]
+    back = m - a                                   # the same points the other way, from m + 1
+    lo, hi = np.full(4, -1.0), np.full(4, m + 1.0)
+    uv = np.concatenate([np.c_[a, lo], np.c_[hi, a], np.c_[back, hi], np.c_[lo, back]])
+    return np.c_[uv, np.ones(len(uv))]
+
+
+@functools.lru_cache(maxsize=None)
+def _corner_points(m: int) -> np.ndarray:
+    """(4,3) homogeneous marker corners TL TR BR BL of an m-module marker."""
+    return np.c_[UNIT_SQUARE * m, np.ones(4)]
 
 
 def module_px(Hs: np.ndarray, m: int) -> np.ndarray:
