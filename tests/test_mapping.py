@@ -446,3 +446,15 @@ def test_a_marker_size_that_disagrees_with_the_design_is_a_warning(simulated, tm
     assert res.returncode == 0, res.stderr
     assert "warning: the map is 0.51" in res.stderr and "--marker-mm (45 mm)" in res.stderr, res.stderr
     assert abs(json.loads(out.with_suffix(".json").read_text())["against_design"]["scale"] - 45 / 88) < 0.01
+
+
+def test_the_initial_map_of_a_long_video_keeps_every_marker_pair(rng):
+    from mapper.solve.mapping import initial_frames
+
+    frames = [(k, rng.choice(20, size=int(rng.integers(2, 5)), replace=False), None, None) for k in range(3000)]
+    frames[1234] = (1234, np.array([40, 41]), None, None)            # the only view of this pair
+    kept = initial_frames(frames, most=500)
+    pairs = lambda fs: {(min(a, b), max(a, b)) for f in fs for a in f[1] for b in f[1] if a != b}   # noqa: E731
+    assert 500 <= len(kept) < 3000 and pairs(kept) == pairs(frames)
+    assert [f[0] for f in kept] == sorted(f[0] for f in kept)
+    assert initial_frames(frames[:400], most=500) == frames[:400]

@@ -67,7 +67,14 @@ class Problem:
 def corner_residuals(P: Problem, *, jacobians: bool = True):
     """Residuals r (O,4,2) = projected - observed, and Jacobians d r / d state:
     J_f (O,4,2,6) for the frame pose, J_m (O,4,2,6) for the marker pose, J_i (O,4,2,9) for the intrinsics
-    (fx fy cx cy k1 k2 p1 p2 k3), each in the (w, v) left-perturbation of its pose."""
+    (fx fy cx cy k1 k2 p1 p2 k3), each in the (w, v) left-perturbation of its pose. Residuals alone are
+    computed over chunks of OBS_CHUNK observations, so that their temporaries do not grow with the video."""
+    if not jacobians and len(P.obs_f) > OBS_CHUNK:
+        out = np.empty((len(P.obs_f), 4, 2))
+        for o0 in range(0, len(P.obs_f), OBS_CHUNK):
+            sl = slice(o0, o0 + OBS_CHUNK)
+            out[sl] = corner_residuals(_rows(P, sl), jacobians=False)
+        return out
     Rm, tm = P.R_m[P.obs_m], P.t_m[P.obs_m]
     Rf, tf = P.R_f[P.obs_f], P.t_f[P.obs_f]
     q = np.matmul(P.X, Rm.transpose(0, 2, 1))                 # R_m X   (O,4,3)

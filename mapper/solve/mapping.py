@@ -105,6 +105,27 @@ def select_frames(dets: list[FrameDetections], cfg: MapperConfig):
     return kept
 
 
+INIT_FRAMES_MOST = 2000      # frames the initial map is built from, at most: it only has to start the bundle
+                             # adjustment, and its 50 000 marker views at 10000 frames were 30 MiB
+
+
+def initial_frames(frames: list, most: int = INIT_FRAMES_MOST) -> list:
+    """The frames to build the initial map from: all of them up to ``most``, else ``most`` spread evenly and
+    every frame that shows a pair of markers those do not, so the map's graph keeps all its edges."""
+    if len(frames) <= most:
+        return frames
+    even = set(np.linspace(0, len(frames) - 1, most).round().astype(int).tolist())
+    pairs: set[tuple[int, int]] = set()
+    out = []
+    for k, fr in enumerate(frames):
+        ids = sorted(int(i) for i in fr[1])
+        new = {(a, b) for n, a in enumerate(ids) for b in ids[n + 1:]} - pairs
+        if k in even or new:
+            out.append(fr)
+            pairs |= new
+    return out
+
+
 def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *, progress=None) -> MapResult:
     t0 = time.perf_counter()
     frames = select_frames(dets, cfg)
@@ -112,11 +133,11 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         raise UserError("no frame shows two markers: record the target so that at least two markers are seen "
                         "together in many frames")
     views = []
-    for f, ids, c, _ in frames:
+    for f, ids, c, _ in initial_frames(frames):
         views += ippe_views(camera, f, ids, c, cfg.marker_m)
     marker_ids = sorted({v.marker for v in views})
     root, poses, edges = build_initial_map(views, marker_ids, camera, cfg.marker_m)
-    del views, edges          # not needed past the initial map: their 50 000 poses are 30 MiB at 10000 frames
+    del views, edges          # not needed past the initial map
     t_init = time.perf_counter()
 
     decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg)
