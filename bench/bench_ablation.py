@@ -91,8 +91,8 @@ def main() -> None:
             big.append(np.mean([x[1] for x in v]) >= 4.0)
         bias, scatter, big = np.array(bias), np.array(scatter), np.array(big)
         rms = lambda x: float(np.sqrt(np.mean(x ** 2))) if len(x) else float("nan")   # noqa: E731
-        out["steps"][name] = {"markers": len(bias), "bias_rms_px": rms(bias), "bias_rms_px_modules_4px_up": rms(bias[big]),
-                              "noise_rms_px": rms(scatter)}
+        out["steps"][name] = {"markers": len(bias), "bias_rms_px": rms(bias),
+                              "bias_rms_px_modules_4px_up": rms(bias[big]), "noise_rms_px": rms(scatter)}
         r = out["steps"][name]
         print(f"{name:18s} {r['markers']:3d} markers  bias {r['bias_rms_px']:.4f} px (modules >= 4 px "
               f"{r['bias_rms_px_modules_4px_up']:.4f})  noise {r['noise_rms_px']:.4f} px", file=sys.stderr, flush=True)

@@ -1,4 +1,5 @@
-"""``ram estimate``, ``ram check``, ``ram handeye``, ``ram export``, ``ram view`` arguments (parsing imports nothing heavy)."""
+"""``ram estimate``, ``ram check``, ``ram handeye``, ``ram export``, ``ram view`` arguments (parsing imports
+nothing heavy)."""
 
 from __future__ import annotations
 

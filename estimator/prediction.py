@@ -17,12 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapper.camera import Camera
-from mapper.detection.codes import cell_samples, codes_match_px
+from mapper.detection.codes import cell_samples, codes_match_px, inside_image
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import invert_T, nearest_rotation
 
 MAX_VIEW_ANGLE_DEG = 60
-EDGE_MARGIN_PX = 4.0          # predicted corners this close to the image border are not used
 
 
 @dataclass(frozen=True)
@@ -93,10 +92,7 @@ def visible(grid: MarkerGrid, T_cam_map: np.ndarray, camera: Camera, min_module_
     uv = camera.project(p.reshape(-1, 3)).reshape(-1, 4, 2)
     m = np.sqrt(grid.black.shape[1] / 4)
     side = np.linalg.norm(np.roll(uv, -1, axis=1) - uv, axis=2).min(axis=1)
-    inside = (np.all(uv >= EDGE_MARGIN_PX, axis=(1, 2))
-              & np.all(uv[..., 0] <= camera.width - 1 - EDGE_MARGIN_PX, axis=1)
-              & np.all(uv[..., 1] <= camera.height - 1 - EDGE_MARGIN_PX, axis=1))
-    keep = inside & (side / m >= min_module_px)
+    keep = inside_image(uv, camera.width, camera.height) & (side / m >= min_module_px)
     return idx[keep], uv[keep]
 
 

@@ -208,8 +208,9 @@ class Viewer:
         order = sorted(self.scene.markers, key=lambda m: -(m.deviation_mm or 0.0))
         for m in order:
             f = lambda v, fmt: "" if v is None else format(v, fmt)      # noqa: E731
-            rows.append(f"| {m.id} | {f(m.deviation_mm, '.3f')} | {f(None if m.sigma_mm is None else 2 * m.sigma_mm, '.4f')}"
-                        f" | {f(m.rms_px, '.3f')} | {f(m.observations, 'd')} |")
+            two_sigma = None if m.sigma_mm is None else 2 * m.sigma_mm
+            rows.append(f"| {m.id} | {f(m.deviation_mm, '.3f')} | {f(two_sigma, '.4f')} | {f(m.rms_px, '.3f')} "
+                        f"| {f(m.observations, 'd')} |")
         return "\n".join(rows)
 
     def _frustums(self) -> None:

@@ -14,6 +14,14 @@ import numpy as np
 
 MAX_CELL_ERRORS = 2           # samples allowed to read wrong (glare, a speck); a misprediction breaks many
 MIN_CONTRAST = 12.0           # grey levels between the black and the white cells' means
+EDGE_MARGIN_PX = 4.0          # predicted corners this close to the image border are not used
+
+
+def inside_image(corners_px: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(n,) bool: every corner of each predicted marker (n,4,2) px at least EDGE_MARGIN_PX inside the image."""
+    return (np.all(corners_px >= EDGE_MARGIN_PX, axis=(1, 2))
+            & np.all(corners_px[..., 0] <= width - 1 - EDGE_MARGIN_PX, axis=1)
+            & np.all(corners_px[..., 1] <= height - 1 - EDGE_MARGIN_PX, axis=1))
 
 
 def cell_samples(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -25,8 +25,8 @@ each side of every edge (a symmetric window: the blurred step is not the exact p
 an asymmetric window turns that mismatch into a bias), outer edges away from the marker's corners, inner
 edges away from where the black run's depth changes (2D corners). Each marker is refined in passes until its
 corners move less than SETTLE_PX: a detector's corners are often a pixel off, a prediction's are not.
-A marker is left unrefined when its modules are under MIN_MODULE_PX, its box leaves the image, an outer edge will not
-fit, or its edges disagree (chi2); it is then used with the detector's corners and a larger noise.
+A marker is left unrefined when its modules are under MIN_MODULE_PX, its box leaves the image, an outer edge
+will not fit, or its edges disagree (chi2); it is then used with the detector's corners and a larger noise.
 """
 
 from __future__ import annotations
@@ -227,16 +227,14 @@ class EdgeRefiner:
                         priors[k] = last[int(i)]
             bias, chi2, cov, passes = refine_kernel.refine_frame(
                 self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes, self.outlines(Hs, fx, m), bank,
-                which, mods, ok, params,
-                self.tone_invariant, caps, SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0, priors)
+                which, mods, ok, params, self.tone_invariant, caps, SETTLE_PX, ACCEPT_PX,
+                SETTLE_PREDICTED_PX if predicted else 0.0, priors)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:
                         last[int(i)] = priors[k]
             if ok.any():
-                q = np.einsum("nij,kj->nki", Hs[ok], _corner_points(m))
-                cu_new = q[..., :2] / q[..., 2:3] / fx
-                out[ok] = self.camera.project(np.concatenate([cu_new, np.ones(cu_new.shape[:-1] + (1,))], axis=-1))
+                out[ok] = marker_points_px(self.camera, Hs[ok], _corner_points(m), fx)
                 moved = np.linalg.norm(out - corners, axis=2).max(axis=1)
                 far = ok & ~(moved < MAX_MOVE_MODULES * mods)   # over a module from the detector's: latched elsewhere
                 ok &= ~far
@@ -250,9 +248,15 @@ class EdgeRefiner:
     def outlines(self, Hs: np.ndarray, fx: float, m: int) -> np.ndarray:
         """(n,16,2) px: the outline of each marker's group table ([-1, m+1]^2 in modules, four points a side
         so that lens distortion bends it little between them) in the image, where its candidates can be."""
-        q = np.einsum("nij,kj->nki", Hs, _outline_points(m))
-        xy = q[..., :2] / q[..., 2:3] / fx
-        return self.camera.project(np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1))
+        return marker_points_px(self.camera, Hs, _outline_points(m), fx)
+
+
+def marker_points_px(camera: Camera, Hs: np.ndarray, points: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """(n,k,2) px: homogeneous marker points (k,3) through each homography Hs (n,3,3) (marker -> undistorted
+    normalised coordinates times ``scale``), then through the camera's distortion into the image."""
+    q = np.einsum("nij,kj->nki", Hs, points)
+    xy = q[..., :2] / q[..., 2:3] / scale
+    return camera.project(np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1))
 
 
 @functools.lru_cache(maxsize=None)

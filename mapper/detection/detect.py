@@ -23,20 +23,20 @@ import numpy as np
 from ramdesign.dictionaries import MarkerDictionary
 
 from mapper.camera import Camera
-from mapper.detection.codes import cell_samples, codes_match_px
-from mapper.detection.corners import DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies
+from mapper.camera.rays import undistort_pixels
+from mapper.detection.codes import cell_samples, codes_match_px, inside_image
+from mapper.detection.corners import DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies, marker_points_px
 from mapper.detection.video import VideoSource
 
 SEGMENT_FRAMES = 8           # frames a segment: the first detected, the others predicted
-EDGE_MARGIN_PX = 4.0         # predicted corners this close to the image border are not used
 
 
 @dataclass(frozen=True)
 class FrameDetections:
     """Markers found in one frame: ids (n,); corners (n,4,2) px, refined where ``refined`` (n,) else the
-    detector's; corners_cv (n,4,2) OpenCV's own (in a predicted frame, the predicted corners); sigma_px (n,) each refined marker's corner standard
-    deviation (NaN where not refined); reason (n,) why not (``corners.REASONS``, 0 where refined);
-    module_px (n,) each marker's smallest module in the image."""
+    detector's; corners_cv (n,4,2) OpenCV's own (in a predicted frame, the predicted corners); sigma_px (n,)
+    each refined marker's corner standard deviation (NaN where not refined); reason (n,) why not
+    (``corners.REASONS``, 0 where refined); module_px (n,) each marker's smallest module in the image."""
 
     frame: int
     ids: np.ndarray
@@ -157,31 +157,22 @@ def predict_markers(refiner: EdgeRefiner, gray: np.ndarray, track: dict[int, lis
     guesses = [np.array([2 * track[i][-1] - track[i][0] for i in ids]), np.array([track[i][-1] for i in ids])]
     m = refiner.dictionary.modules
     s, t, r, c = cell_samples(m)
+    samples = np.c_[s, t, np.ones_like(s)]
     black = np.stack([refiner.cells(int(i))[r, c] for i in ids])
     found = np.zeros(len(ids), bool)
     out = np.zeros((len(ids), 4, 2))
     for guess in guesses:
-        todo = ~found & np.all(guess >= EDGE_MARGIN_PX, axis=(1, 2)) \
-            & np.all(guess[..., 0] <= cam.width - 1 - EDGE_MARGIN_PX, axis=1) \
-            & np.all(guess[..., 1] <= cam.height - 1 - EDGE_MARGIN_PX, axis=1)
+        todo = ~found & inside_image(guess, cam.width, cam.height)
         if not todo.any():
             continue
         # the cells through each marker's homography in undistorted coordinates, then into the image
-        xy = undistorted(cam, guess[todo])
-        Hs = homographies(UNIT_SQUARE, xy)
-        q = np.einsum("nij,kj->nki", Hs, np.c_[s, t, np.ones_like(s)])
-        uv = cam.project(np.concatenate([q[..., :2] / q[..., 2:3], np.ones(q.shape[:-1] + (1,))], axis=-1))
-        good = codes_match_px(gray, uv.reshape(len(xy), -1, 2), black[todo])
+        xy = undistort_pixels(cam, guess[todo].reshape(-1, 2)).reshape(-1, 4, 2)
+        uv = marker_points_px(cam, homographies(UNIT_SQUARE, xy), samples)
+        good = codes_match_px(gray, uv, black[todo])
         sel = np.flatnonzero(todo)[good]
         found[sel] = True
         out[sel] = guess[sel]
     return ids[found], out[found]
-
-
-def undistorted(camera: Camera, corners_px: np.ndarray) -> np.ndarray:
-    from mapper.camera.rays import undistort_pixels
-
-    return undistort_pixels(camera, corners_px.reshape(-1, 2)).reshape(corners_px.shape)
 
 
 def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None,
@@ -197,7 +188,8 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
         fd = None
         # two misses in a row: a jerky hand-held video (corners 20 px off their constant velocity, where the code
         # check allows a quarter module): the rest of the segment is detected without trying
-        if predict and refiner is not None and len(track) >= 2 and misses < 2:
+        attempt = predict and refiner is not None and len(track) >= 2 and misses < 2
+        if attempt:
             ids, guess = predict_markers(refiner, gray, track)
             # a lost marker has usually turned away or left, but detection also finds those coming into view:
             # detecting when a third is lost keeps 1948 refined markers of the orbit's 2402 detections, 1487
@@ -211,7 +203,7 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
                     fd = FrameDetections(k, ids[keep], r.corners[keep], guess[keep], r.ok[keep], r.sigma_px[keep],
                                          r.reason[keep], r.module_px[keep], predicted=True)
         if fd is None:
-            misses += predict and len(track) >= 2
+            misses += attempt
             fd = detect_one(k, gray, det, refiner, valid_ids)
         else:
             misses = 0

@@ -114,8 +114,8 @@ def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, p
 
 
 @njit(deps=DEPS)
-def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant, caps, settle, accept,
-                 settle_first, priors):
+def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant, caps, settle,
+                 accept, settle_first, priors):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
     the windows close), until the corners move less than ``settle`` px or twice their own standard

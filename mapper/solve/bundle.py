@@ -27,10 +27,6 @@ from mapper.solve import robust
 INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
-def _exp_batch(w: np.ndarray) -> np.ndarray:
-    return R_from_r(w.reshape(-1, 3))
-
-
 @dataclass
 class Problem:
     """Observations: obs_f (O,), obs_m (O,) indices; uv (O,4,2) observed corners, px; X (4,3) marker corners
@@ -125,8 +121,8 @@ def apply_step(P: Problem, d_frames: np.ndarray, d_markers: np.ndarray, d_intr: 
         K[1, 2] += d_intr[3]
         dist[[0, 1, 2, 3, 4]] += d_intr[[4, 5, 6, 7, 8]]
     return Problem(P.obs_f, P.obs_m, P.uv, P.X,
-                   np.einsum("mij,mjk->mik", _exp_batch(d_markers[:, :3]), P.R_m), P.t_m + d_markers[:, 3:],
-                   np.einsum("fij,fjk->fik", _exp_batch(d_frames[:, :3]), P.R_f), P.t_f + d_frames[:, 3:],
+                   np.einsum("mij,mjk->mik", R_from_r(d_markers[:, :3]), P.R_m), P.t_m + d_markers[:, 3:],
+                   np.einsum("fij,fjk->fik", R_from_r(d_frames[:, :3]), P.R_f), P.t_f + d_frames[:, 3:],
                    K, dist, P.root, P.refine_intrinsics, P.active, P.weight)
 
 
@@ -247,7 +243,7 @@ def solve(P: Problem, *, delta_px: float = 1.0, iterations: int = 50, tol: float
     w = huber_weights(P, r, delta_px)
     history = []
     for it in range(iterations):
-        ne = None                 # the last iteration's blocks go before the next are made (2 x 35 MiB at 10000 frames)
+        ne = None                 # let the last iteration's blocks go first (2 x 35 MiB at 10000 frames)
         ne = normal_equations(P, w, lam)
         try:
             dg = -np.linalg.solve(ne.S, ne.rhs)
