@@ -5,9 +5,11 @@ Per profile: RMS / median / 95th percentile corner error (px), the mean perimete
 scale bias of a map made from these corners), the share of detected markers refined, and how honest the
 reported covariance is (share of corners within their 2-sigma ellipse, 2D 95.45 % level). Baselines in the
 same run on the same markers: OpenCV's CORNER_REFINE_SUBPIX (the detector our refinement starts from) and
-CORNER_REFINE_APRILTAG (a second detection, matched by id). Refinement time per frame on one core.
+CORNER_REFINE_APRILTAG (a second detection, matched by id). Refinement time per frame on one core. Ours
+measures the camera's pixel-site blur from the first frames first, as every command does (``site_blur``);
+``--no-site-blur`` leaves it out.
 
-    python bench/bench_corners.py [--cameras linear,webcam] [--json out.json]
+    python bench/bench_corners.py [--cameras linear,webcam] [--no-site-blur] [--json out.json]
 """
 
 from __future__ import annotations
@@ -36,10 +38,11 @@ def stats(errs: list[np.ndarray], per: list[float]) -> dict:
             "p95_px": float(np.percentile(e, 95)), "perimeter_bias_ppm": float(np.mean(per) * 1e6)}
 
 
-def measure(sim: Path) -> dict:
+def measure(sim: Path, with_site_blur: bool = True) -> dict:
     import cv2
 
     from mapper.camera import Camera
+    from mapper.detection import site_blur
     from mapper.detection.corners import EdgeRefiner
     from mapper.detection.detect import make_detector
     from ramdesign.dictionaries import resolve_dictionary
@@ -59,16 +62,27 @@ def measure(sim: Path) -> dict:
         acc[key][0].append(c - T)
         acc[key][1].append(_perimeter(c) / _perimeter(T) - 1)
 
-    for f in truth:
-        ok, fr = cap.read()
-        g = cv2.cvtColor(fr, cv2.COLOR_BGR2GRAY)
+    def frames():
+        for k in range(len(truth)):
+            ok, fr = cap.read()
+            yield k, cv2.cvtColor(fr, cv2.COLOR_BGR2GRAY)
+
+    def found(g, f=None):
         c, ids, _ = det.detectMarkers(g)
         if ids is None:
-            continue
+            return np.zeros(0, int), np.zeros((0, 4, 2))
         ids = ids.ravel()
-        keep = [i for i, m in enumerate(ids) if str(m) in f["corners_px"]]
-        ids = ids[keep]
-        c = np.array([c[i].reshape(4, 2) for i in keep], float)
+        keep = [i for i, m in enumerate(ids) if f is None or str(m) in f["corners_px"]]
+        return ids[keep], np.array([c[i].reshape(4, 2) for i in keep], float).reshape(-1, 4, 2)
+
+    t0 = time.perf_counter()
+    stream = site_blur.primed(ref, frames(), found) if with_site_blur else frames()
+    prime_s = time.perf_counter() - t0
+    for k, g in stream:
+        f = truth[k]
+        ids, c = found(g, f)
+        if len(ids) == 0:
+            continue
         ca, ida, _ = det_april.detectMarkers(g)
         april = {} if ida is None else {int(m): x.reshape(4, 2) for m, x in zip(ida.ravel(), ca)}
         t = time.perf_counter()
@@ -93,6 +107,8 @@ def measure(sim: Path) -> dict:
     res["ours_refined"]["coverage_2sigma"] = float(np.mean(np.array(d2) < CHI2_2D_2SIGMA))
     res["ours_refined"]["median_mahalanobis2"] = float(np.median(d2))
     res["refine_ms_per_frame_median"] = float(np.median(t_ref) * 1000)
+    if with_site_blur:
+        res["site_blur"] = ref.site_blur.as_json() | {"measure_s": prime_s}
     return res
 
 
@@ -100,11 +116,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--cameras", help="camera runs to measure (default: all of common.CAMERA_RUNS)")
     ap.add_argument("--json")
+    ap.add_argument("--no-site-blur", action="store_true", help="every pixel site blurs alike (as before)")
     args = ap.parse_args()
     res = {}
     for run in runs_arg(args.cameras):
         print(f"== corners, camera {run}", file=sys.stderr, flush=True)
-        res[run] = measure(orbit(run))
+        res[run] = measure(orbit(run), not args.no_site_blur)
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

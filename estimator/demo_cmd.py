@@ -88,7 +88,7 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
                 break
             frames.append(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY))
         p_ours, t_ours = [], []
-        for k, g in enumerate(frames):
+        for k, g in tracker.primed(enumerate(frames)):
             tt = time.perf_counter()
             r = tracker.track(k, g)
             t_ours.append(time.perf_counter() - tt)

@@ -51,6 +51,7 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     from estimator.tracker import Tracker
 
     tracker = Tracker(mm, camera, refine=refine)
+    frames = tracker.primed(frames)
     stats: dict[int, list[float]] = {m: [] for m in mm.ids}
     n_pose = 0
     n_predicted = 0

@@ -20,7 +20,7 @@ MAX_SUBSETS = 10
 def station_detections(source, tracker: Tracker, frames: set[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """frame -> (ids, refined corners) for the frames asked for."""
     out = {}
-    for k, gray in source:
+    for k, gray in tracker.primed(source):
         if k not in frames:
             continue
         ids, corners = tracker.detect(gray)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapper.camera import Camera
+from mapper.detection import site_blur
 from mapper.detection.corners import MIN_MODULE_PX, EdgeRefiner
 from mapper.detection.detect import make_detector
 from ramdesign.dictionaries import resolve_dictionary
@@ -56,6 +57,13 @@ class Tracker:
         self._last_rms_px = 0.0
         self.grid = MarkerGrid.of(mm, self.refiner.cells) if self.refiner is not None else None
         self._row = {int(i): r for r, i in enumerate(self.grid.ids)} if self.grid is not None else {}
+
+    def primed(self, frames):
+        """``frames`` (k, grey) unchanged, once the refiner has measured the camera's pixel-site blur from
+        the first of them (``site_blur.primed``; nothing to do without refinement)."""
+        if self.refiner is None:
+            return iter(frames)
+        return site_blur.primed(self.refiner, frames, self.detect)
 
     def _roi(self):
         if self.prev is None:

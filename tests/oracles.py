@@ -44,7 +44,7 @@ def classify(u, v, dep, m, end, half, junction, union=False):
 
 def select(rx, ry, gray, fx, H, box, dep, m, end, half, junction) -> dict[int, np.ndarray]:
     """The pixels of a box in each edge group through H (marker modules -> undistorted px), unthinned:
-    group -> (n,3) rows (x, y, grey), in scan order."""
+    group -> (n,4) rows (x, y, grey, blur class), in scan order."""
     x0, x1, y0, y1 = box
     ux, uy = rx[y0:y1, x0:x1] * fx, ry[y0:y1, x0:x1] * fx
     Hi = np.linalg.inv(H)
@@ -53,42 +53,57 @@ def select(rx, ry, gray, fx, H, box, dep, m, end, half, junction) -> dict[int, n
     v = (Hi[1, 0] * ux + Hi[1, 1] * uy + Hi[1, 2]) / w
     g = classify(u, v, dep, m, end, half, junction)
     vals = gray[y0:y1, x0:x1].astype(float)
-    return {int(k): np.stack([ux[g == k], uy[g == k], vals[g == k]], axis=1) for k in np.unique(g[g >= 0])}
+    r, c = np.mgrid[y0:y1, x0:x1]
+    cls = (r % 2) * 2 + c % 2
+    return {int(k): np.stack([ux[g == k], uy[g == k], vals[g == k], cls[g == k]], axis=1)
+            for k in np.unique(g[g >= 0])}
 
 
-def fit_edges(x, y, v, starts, counts, P, iterations):
+def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var):
     """``edgefit_kernel.fit_edges`` one edge at a time, with scipy's exact normal distribution: the same
-    damping, steps and stopping rule. Returns (P, costs)."""
+    model (blur classes ``cls`` per pixel, tied through ``blur_var`` (4,3) or free when it is empty),
+    ridge, damping, steps and stopping rule. Edge k's pixels are starts[k]..+counts[k]. Returns (P, costs)."""
     P = np.array(P, float)
     costs = np.zeros(len(P))
+    tied = len(blur_var) == 4
 
-    def evaluate(q, xs, ys, vs):
+    def evaluate(q, xs, ys, vs, cs):
         c, s = np.cos(q[0]), np.sin(q[0])
-        sig = np.exp(np.clip(q[4], -6, 3))
+        if tied:
+            sig2 = np.exp(2 * np.clip(q[4], -6, 3))
+            V = blur_var[cs]
+            var = np.maximum(sig2 + c * c * V[:, 0] + 2 * c * s * V[:, 1] + s * s * V[:, 2], 1e-4)
+            sig, w4 = np.sqrt(var), sig2 / var
+        else:
+            sig, w4 = np.exp(np.clip(q[4 + cs], -6, 3)), np.ones(len(xs))
         z = (c * xs + s * ys - q[1]) / sig
         Phi = ndtr(z)
         phi = INV_SQRT_2PI * np.exp(-0.5 * z * z)
         r = q[2] + q[3] * Phi - vs
         gg = q[3] * phi / sig
-        J = np.stack([gg * (-s * xs + c * ys), -gg, np.ones_like(z), Phi, -q[3] * phi * z], axis=1)
-        return float(r @ r), J.T @ J, J.T @ r
+        J = np.zeros((len(xs), 8))
+        J[:, :4] = np.stack([gg * (-s * xs + c * ys), -gg, np.ones_like(z), Phi], axis=1)
+        col = np.full(len(xs), 4) if tied else 4 + cs
+        J[np.arange(len(xs)), col] = -q[3] * phi * z * w4
+        A = J.T @ J + np.diag(np.r_[np.zeros(4), np.full(4, 0.01 * q[3] ** 2)])
+        return float(r @ r), A, J.T @ r
 
     for k in range(len(P)):
         sl = slice(starts[k], starts[k] + counts[k])
-        xs, ys, vs = x[sl], y[sl], v[sl]
+        xs, ys, vs, cs = x[sl], y[sl], v[sl], cls[sl].astype(int)
         p = P[k].copy()
         lam = 1e-3
-        C, A, g = evaluate(p, xs, ys, vs)
+        C, A, g = evaluate(p, xs, ys, vs, cs)
         for _ in range(iterations):
             D = A + np.diag(lam * (np.diag(A) + 1e-9))
             step = -np.linalg.solve(D, g)
             q = p + step
-            Cn, An, gn = evaluate(q, xs, ys, vs)
+            Cn, An, gn = evaluate(q, xs, ys, vs, cs)
             if Cn < C:
                 p, C, A, g = q, Cn, An, gn
                 lam = max(lam * 0.3, 1e-12)
-                if (abs(step[1]) < 1e-3 and abs(step[0]) < 1e-5 and abs(step[4]) < 1e-3 and abs(step[2]) < 0.05
-                        and abs(step[3]) < 0.05):
+                if (abs(step[1]) < 1e-3 and abs(step[0]) < 1e-5 and np.all(np.abs(step[4:]) < 1e-3)
+                        and abs(step[2]) < 0.05 and abs(step[3]) < 0.05):
                     break
             else:
                 lam *= 10.0

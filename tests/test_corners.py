@@ -19,10 +19,12 @@ def _perimeter(c):
     return np.sum(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1))
 
 
-def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames: int = 10, min_module_px=0.0):
+def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames: int = 10, min_module_px=0.0,
+           site_blur: list | None = None):
     """(RMS corner error px, mean perimeter ratio - 1 in ppm, share refined, mean reported sigma px) over
     ``frames`` frames of the orbit of an as-built default target, counting refined markers whose modules are
-    at least ``min_module_px``."""
+    at least ``min_module_px``. Given a list ``site_blur``, the pixel sites' blur is measured first from the
+    orbit's first frames, as the commands do, and appended to it."""
     cfg = DesignConfig().validate()
     model = TargetModel.from_map(cfg, cfg.design_map()).as_built(np.random.default_rng(7), offset_rms_mm=0.8,
                                                                  turn_rms_deg=0.8)
@@ -31,6 +33,17 @@ def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames:
     sim.processing = processing
     ref = EdgeRefiner.for_camera(cam, cfg.dict_info, sim.rays, tone_invariant=tone_invariant)
     det = make_detector(cfg.dict_info)
+    if site_blur is not None:
+        from mapper.detection import site_blur as sb
+
+        def found(img):
+            c, ids, _ = det.detectMarkers(img)
+            if ids is None:
+                return np.zeros(0, int), np.zeros((0, 4, 2))
+            return ids.ravel(), np.array(c, float).reshape(-1, 4, 2)
+
+        sb.primed(ref, ((k, sim.frame(k)[0]) for k in range(sb.SAMPLE_FRAMES)), found)
+        site_blur.append(ref.site_blur)
     errors, ratios, sigmas, n, n_ok = [], [], [], 0, 0
     for k in np.linspace(0, 449, frames).astype(int):
         img, truth = sim.frame(int(k))
@@ -72,3 +85,24 @@ def test_outer_edges_alone_shrink_through_a_tone_curve():
     """Why the inner edges are fitted too: the outer border edge alone moves towards black."""
     rms, ppm, _, _ = _score(GAMMA_22, tone_invariant=False, frames=6)
     assert ppm < -2000 and rms > 0.2, (ppm, rms)
+
+
+BAYER_BILINEAR = CameraProcessing("bayer", bayer=True, demosaic="bilinear")
+
+
+@pytest.mark.slow
+def test_pixel_site_blur_is_measured_and_taken_off_the_corners():
+    """Bilinear demosaicing blurs the four sites of the mosaic differently (by about half a px^2 between
+    the most and least blurred); measured from a video's first frames, modelling it takes a fifth or more
+    off the corners' error. A grey sensor's sites measure alike and its corners do not change."""
+    rms0, ppm0, _, _ = _score(BAYER_BILINEAR, frames=8)
+    measured = []
+    rms1, ppm1, _, _ = _score(BAYER_BILINEAR, frames=8, site_blur=measured)
+    est = measured[0]
+    spread = np.ptp(est.var_px2[:, [0, 2]], axis=0).max()
+    assert est.edges >= 100 and spread > 0.3, (est.edges, est.var_px2)
+    assert rms1 < 0.8 * rms0 and abs(ppm1) < 100, (rms0, rms1, ppm1)
+    lin0, _, _, _ = _score(PROFILES["linear"], frames=8)
+    lin1, _, _, _ = _score(PROFILES["linear"], frames=8, site_blur=measured)
+    assert np.abs(measured[1].var_px2).max() < 0.03, measured[1].var_px2
+    assert abs(lin1 - lin0) < 0.05 * lin0, (lin0, lin1)

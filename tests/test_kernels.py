@@ -54,17 +54,17 @@ def test_pixel_selection_matches_the_oracle(frame):
             continue
         box = np.array([lo[0], hi[0], lo[1], hi[1]], np.int64)
         area = (box[1] - box[0]) * (box[3] - box[2])
-        X, Y, V = np.empty(area), np.empty(area), np.empty(area)
+        X, Y, V, Q = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
         wide = ref.group_table(mid, wide=True)
         poly = ref.outlines(H[None], fx, 8)[0]
         n = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, poly, wide, np.ones(28, np.int64), 8,
-                                 10.0, X, Y, V)
+                                 10.0, X, Y, V, Q)
         # the outline only saves work: the whole box gives the same candidates
         whole = np.array([[box[0] - 1, box[2] - 1], [box[1] + 1, box[2] - 1], [box[1] + 1, box[3] + 1],
                           [box[0] - 1, box[3] + 1]], float)
-        X2, Y2, V2 = np.empty(area), np.empty(area), np.empty(area)
+        X2, Y2, V2, Q2 = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
         n2 = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, whole, wide, np.ones(28, np.int64), 8,
-                                  10.0, X2, Y2, V2)
+                                  10.0, X2, Y2, V2, Q2)
         assert n2 == n and np.array_equal(X2[:n], X[:n]) and np.array_equal(V2[:n], V[:n])
         Gr, B = np.empty(n, np.int64), np.empty(n)
         edge_groups.classify_points(X, Y, n, np.linalg.inv(H), ref.group_table(mid), 8, Gr, B)
@@ -72,14 +72,17 @@ def test_pixel_selection_matches_the_oracle(frame):
                               corners.HALF_WINDOW_MODULES, corners.JUNCTION_MODULES)
         assert sorted(want) == sorted(set(Gr[Gr >= 0].tolist()))
         for g, rows in want.items():
-            got = np.stack([X[:n][Gr == g], Y[:n][Gr == g], V[:n][Gr == g]], axis=1)
+            got = np.stack([X[:n][Gr == g], Y[:n][Gr == g], V[:n][Gr == g], Q[:n][Gr == g]], axis=1)
             np.testing.assert_array_equal(got, rows)
         checked += 1
     assert checked >= 3
 
 
-def test_edge_fit_matches_the_oracle(frame):
-    from mapper.detection.edgefit_kernel import fit_edges, levels
+@pytest.mark.parametrize("blur", ["tied", "free"])
+def test_edge_fit_matches_the_oracle(frame, blur):
+    """Both blur models: the sites' blurs tied through a camera's variances (a bilinear demosaic's, as
+    ``site_blur`` measures it), and fitted freely per site (what it measures them from)."""
+    from mapper.detection.edgefit_kernel import NP, fit_edges, levels
     from mapper.camera.rays import undistort_pixels
 
     cfg, cam, rays, img, truth = frame
@@ -89,28 +92,35 @@ def test_edge_fit_matches_the_oracle(frame):
     H = corners.homographies(corners.UNIT_SQUARE * 8, (undistort_pixels(cam, T) * fx)[None])[0]
     box = np.array([T[:, 0].min() - 20, T[:, 0].max() + 20, T[:, 1].min() - 20, T[:, 1].max() + 20], np.int64)
     groups = oracles.select(rays.x, rays.y, img, fx, H, box, ref.depths(mid), 8, 1.15, 0.5, 0.25)
-    rows = [groups[g] for g in sorted(groups) if len(groups[g]) >= 20]
-    x, y, v = (np.concatenate([r[:, i] for r in rows]) for i in range(3))
+    keys = [g for g in sorted(groups) if len(groups[g]) >= 20]
+    rows = [groups[g][np.argsort(groups[g][:, 3], kind="stable")] for g in keys]     # by class, as ``bucket``
+    x, y, v, q = (np.concatenate([r[:, i] for r in rows]) for i in range(4))
     counts = np.array([len(r) for r in rows])
     starts = np.r_[0, np.cumsum(counts)[:-1]]
+    counts4 = np.array([[np.sum(r[:, 3] == c) for c in range(4)] for r in rows])
+    starts4 = starts[:, None] + np.c_[np.zeros(len(rows), int), np.cumsum(counts4, axis=1)[:, :-1]]
     lo, hi = levels(v, starts, counts, 0.15, 0.85)
     from mapper.detection.edge_groups import marker_line
 
-    P0 = []
+    P0 = np.zeros((len(keys), NP))
     Hi = np.linalg.inv(H)
-    for g in sorted(g for g in groups if len(groups[g]) >= 20):
+    for t, g in enumerate(keys):
         l = Hi.T @ np.array(marker_line(g // 7, g % 7, 8))
         nn = np.hypot(l[0], l[1])
-        P0.append([np.arctan2(l[1], l[0]), -l[2] / nn + 0.3, 0.0, 0.0, 0.2])   # a start 0.3 px off
-    P0 = np.array(P0)
+        P0[t, :2] = np.arctan2(l[1], l[0]), -l[2] / nn + 0.3            # a start 0.3 px off
+        P0[t, 4:] = 0.2
     P0[:, 2], P0[:, 3] = lo, hi - lo
+    blur_var = (np.array([[0.28, 0.0, 0.27], [-0.26, 0.0, -0.07], [-0.07, 0.0, -0.26], [0.05, 0.0, 0.06]])
+                if blur == "tied" else np.zeros((0, 3)))
     P = P0.copy()
-    C = fit_edges(x, y, v, starts, counts, P, 6, np.zeros((len(P), 5, 5)))
-    P_ref, C_ref = oracles.fit_edges(x, y, v, starts, counts, P0, 6)
+    C = fit_edges(x, y, v, starts4, counts4, P, 6, np.zeros((len(P), NP, NP)), blur_var)
+    P_ref, C_ref = oracles.fit_edges(x, y, v, q, starts, counts, P0, 6, blur_var)
     np.testing.assert_allclose(P[:, :2], P_ref[:, :2], atol=1e-5)
     np.testing.assert_allclose(P[:, 2:], P_ref[:, 2:], rtol=1e-4, atol=1e-3)
     np.testing.assert_allclose(C, C_ref, rtol=1e-4)
     assert len(P) >= 8
+    if blur == "tied":
+        np.testing.assert_array_equal(P[:, 5:], P0[:, 5:])          # the tied fit leaves the other blurs
 
 
 def test_homography_solve_matches_least_squares(rng):

@@ -53,10 +53,11 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
                           "--design", str(simulated / "design.yml"), "--report", str(tmp_path / "report"),
                           "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
-    # not on a terminal: no progress bar, no solver chatter; what was detected, the intrinsics, what was written
+    # not on a terminal: no progress bar, no solver chatter; what was detected, the pixel sites' blur measured,
+    # the intrinsics, what was written
     lines = res.stderr.splitlines()
-    assert len(lines) == 3 and "refined" in lines[0] and lines[1].startswith("intrinsics ") \
-        and lines[2].startswith("wrote "), res.stderr
+    assert len(lines) == 4 and "refined" in lines[0] and lines[1].startswith("pixel sites' blur") \
+        and lines[2].startswith("intrinsics ") and lines[3].startswith("wrote "), res.stderr
     mm = MarkerMap.load(out)
     truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
     assert mm.ids == sorted(truth)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,7 +42,10 @@ from ramdesign.marker_image import marker_cells
 
 from mapper.camera import Camera
 from mapper.camera.rays import LazyRays, RayMap, undistort_pixels
-from mapper.detection import edge_groups, refine_kernel
+from mapper.detection import edge_groups, edgefit_kernel, refine_kernel
+
+if TYPE_CHECKING:
+    from mapper.detection.site_blur import SiteBlur
 
 MIN_MODULE_PX = 2.5          # below this the stripe has too few pixels (at 2.5-3 px: 0.06 px linear, 0.14 px
                              # through a webcam, against OpenCV's 0.7-1.2 px)
@@ -82,7 +86,9 @@ class Refinement:
     """What the refiner measured: corners (n,4,2) px (the input where not refined), ok (n,) bool,
     covariance (n,4,2,2) px^2 of each corner (zero where not refined), bias (n,4) px (the tone bias each
     side's edges showed towards black), chi2 (n,) per residual of the homography fit, passes (n,) made,
-    reason (n,) why a marker was not refined (REASONS; 0 where it was), module_px (n,) its smallest module."""
+    reason (n,) why a marker was not refined (REASONS; 0 where it was), module_px (n,) its smallest module;
+    log_blur (n,G,N_BLUR) each edge group's fitted log blur of each pixel site and site_pixels (n,G,N_BLUR)
+    its pixels there (zero where not fitted; ``site_blur`` reads them)."""
 
     corners: np.ndarray
     ok: np.ndarray
@@ -92,6 +98,8 @@ class Refinement:
     passes: np.ndarray
     reason: np.ndarray
     module_px: np.ndarray
+    log_blur: np.ndarray
+    site_pixels: np.ndarray
 
     @property
     def sigma_px(self) -> np.ndarray:
@@ -108,6 +116,8 @@ class EdgeRefiner:
     rays: RayMap | LazyRays
     dictionary: MarkerDictionary
     tone_invariant: bool = True
+    site_blur: "SiteBlur | None" = None   # the camera's blur at each pixel site (``site_blur``), None: not
+                                          # measured, every site blurs alike
 
     def __post_init__(self):
         import threading
@@ -181,15 +191,20 @@ class EdgeRefiner:
         return r.corners, r.ok
 
     def measure(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *,
-                predicted: bool = False) -> Refinement:
-        """``refine`` with each corner's covariance, each side's tone bias and why a marker was not refined."""
+                predicted: bool = False, free_blur: bool = False) -> Refinement:
+        """``refine`` with each corner's covariance, each side's tone bias and why a marker was not refined.
+        ``free_blur``: fit each pixel site's blur per edge instead of the camera's ``site_blur`` (what
+        ``site_blur.estimate`` measures the camera from)."""
         corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
         n = len(corners)
         m = self.dictionary.modules
         reason = np.zeros(n, np.int64)
+        G = 4 * (m - 1)
+        priors = np.full((n, G, edgefit_kernel.NP - 2), np.nan)
+        site_pixels = np.zeros((n, G, edge_groups.N_BLUR), np.int64)
         if n == 0:
             return Refinement(corners, np.zeros(0, bool), np.zeros((0, 4, 2, 2)), np.zeros((0, 4)), np.zeros(0),
-                              np.zeros(0, np.int64), reason, np.zeros(0))
+                              np.zeros(0, np.int64), reason, np.zeros(0), priors[..., 2:], site_pixels)
         fx = float(self.camera.K[0, 0])
         H, W = gray.shape[:2]
         cu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx
@@ -220,15 +235,14 @@ class EdgeRefiner:
             caps = np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)
             # a tracked marker's edges look as they did a frame ago: its levels and blur start the fit there
             last = self.__dict__.setdefault("_last_levels", {})
-            priors = np.full((n, 4 * (m - 1), 3), np.nan)
             if predicted:
                 for k, i in enumerate(ids):
                     if int(i) in last:
                         priors[k] = last[int(i)]
             bias, chi2, cov, passes = refine_kernel.refine_frame(
                 self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes, self.outlines(Hs, fx, m), bank,
-                which, mods, ok, params, self.tone_invariant, caps, SETTLE_PX, ACCEPT_PX,
-                SETTLE_PREDICTED_PX if predicted else 0.0, priors)
+                which, mods, ok, params, self.tone_invariant, self._blur_var(free_blur), caps, SETTLE_PX, ACCEPT_PX,
+                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:
@@ -242,7 +256,16 @@ class EdgeRefiner:
         reason[tried & ~ok] = REASON_FIT
         cov = cov + SIGMA_FLOOR_PX ** 2 * np.eye(2)
         return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
-                          np.where(ok, chi2, 0.0), passes, reason, mods)
+                          np.where(ok, chi2, 0.0), passes, reason, mods, priors[..., 2:],
+                          np.where(ok[:, None, None], site_pixels, 0))
+
+    def _blur_var(self, free: bool) -> np.ndarray:
+        """The edge fit's blur classes: (0,3) for a free blur per class, else the camera's (N_BLUR,3)."""
+        if free:
+            return np.zeros((0, 3))
+        if self.site_blur is None:
+            return np.zeros((edge_groups.N_BLUR, 3))
+        return np.ascontiguousarray(self.site_blur.var_px2, float)
 
 
     def outlines(self, Hs: np.ndarray, fx: float, m: int) -> np.ndarray:

@@ -24,6 +24,7 @@ from ramdesign.dictionaries import MarkerDictionary
 
 from mapper.camera import Camera
 from mapper.camera.rays import undistort_pixels
+from mapper.detection import site_blur
 from mapper.detection.codes import cell_samples, codes_match_px, inside_image
 from mapper.detection.corners import DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies, marker_points_px
 from mapper.detection.video import VideoSource
@@ -218,7 +219,8 @@ def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary
                predict: bool = False) -> list[FrameDetections]:
     """Detect and refine markers in every frame of ``source``, in frame order, on ``workers`` threads
     (default: every core, at most 8); ``detector_corners``: OpenCV's corner method (``make_detector``);
-    ``predict``: segments of frames tracked by prediction (module docstring; needs ``refine``).
+    ``predict``: segments of frames tracked by prediction (module docstring; needs ``refine``). A refiner
+    without a ``site_blur`` measures it from the first frames first (``site_blur.primed``).
 
     Threads, not processes: OpenCV's detector and the compiled refinement kernels release the GIL, so the
     threads run in parallel, while frames stay in this process's memory (no pipes to fill, no copies) and
@@ -236,7 +238,16 @@ def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary
     predict = predict and refiner is not None
     cv2.setNumThreads(1)       # parallel over frames, not inside OpenCV: its pool would fight the workers
     bar = progress_bar(total=source.count, desc="detecting", enabled=progress)
-    segments = _segments(source, SEGMENT_FRAMES if predict else 1)
+    frames = source
+    if refiner is not None:
+        det0 = make_detector(dictionary, detector_corners)
+
+        def found(gray):
+            fd = detect_one(0, gray, det0, None, valid_ids)
+            return fd.ids, fd.corners
+
+        frames = site_blur.primed(refiner, source, found)
+    segments = _segments(frames, SEGMENT_FRAMES if predict else 1)
     try:
         if workers == 1:
             det = make_detector(dictionary, detector_corners)

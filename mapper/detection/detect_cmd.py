@@ -25,7 +25,7 @@ from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.provenance import provenance
 
 from mapper.camera import Camera
-from mapper.detection.corners import DETECTOR_SIGMA_PX
+from mapper.detection.corners import DETECTOR_SIGMA_PX, EdgeRefiner
 from mapper.detection.detect import account, describe_account, detect_all
 from mapper.detection.video import open_video
 
@@ -52,11 +52,14 @@ def run_detect(input_spec: str, camera_path: Path, dictionary: str, out: Path, *
     camera.check_image_size(source.size, camera_file=camera_path, input_name=f"{input_spec}")
     out = Path(out)
     check_output_file(out, force=force)
-    dets = detect_all(source, camera, d, workers=workers, refine=refine, progress=not quiet)
+    refiner = EdgeRefiner.for_camera(camera, d) if refine else None
+    dets = detect_all(source, camera, d, workers=workers, refine=refine, progress=not quiet, refiner=refiner)
     damaged = source.check_complete()
     if damaged:
         print(damaged, file=sys.stderr, flush=True)
     doc = detections_json(dets, d.file_name, camera_path)
+    if refiner is not None:
+        doc["pixel_site_blur"] = refiner.site_blur.as_json()
     with staged_file(out) as tmp:
         tmp.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
     if not quiet:

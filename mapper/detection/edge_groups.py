@@ -19,6 +19,8 @@ import numpy as np
 
 from mapper.jit import njit
 
+N_BLUR = 4              # blur classes (``blur_class``): the edge fit gives each its own blur
+
 def depths(cells: np.ndarray) -> np.ndarray:
     """(4, m-2) int: per side (corner order) and data cell along it (in the side's direction of travel), the
     depth in modules of the black run from the outer edge inward; m where the run reaches the far border
@@ -175,12 +177,21 @@ def row_span(poly, r, c0, c1):
     return lo, max(lo, hi)
 
 
+@njit(inline="always")
+def blur_class(r, c):
+    """The blur class of the pixel at row r, column c: its site in a 2 x 2 colour filter mosaic. A
+    demosaiced pixel's grey level mixes the channel its site measured with neighbours' interpolated ones,
+    so each of the four sites sees an edge through its own blur (bilinear demosaicing: variances 0.11-0.59
+    px^2 on top of the lens's); one blur for all moves the fitted edge by 0.01-0.02 px."""
+    return (r & 1) * 2 + (c & 1)
+
+
 @njit
-def scan_box(rx, ry, gray, fx, Hinv, box, poly, wide, strides, m, mod_px, X, Y, V):
+def scan_box(rx, ry, gray, fx, Hinv, box, poly, wide, strides, m, mod_px, X, Y, V, Q):
     """The pixels of a marker's box whose marker coordinates (through Hinv) fall where ``wide`` (the marker's
     group table with widened windows, so that later passes' small moves stay inside it) holds a group,
     every strides[g]-th along group g's edge (big edges need not all their pixels): X, Y (undistorted px)
-    and V (grey level). Only the columns of each row inside ``poly`` (P,2) px are looked at: the image of
+    V (grey level) and Q (its blur class: ``blur_class`` of its row and column). Only the columns of each row inside ``poly`` (P,2) px are looked at: the image of
     the table's square, half the box of a turned marker. Returns the count written."""
     p = 0
     for r in range(box[2], box[3]):
@@ -197,6 +208,7 @@ def scan_box(rx, ry, gray, fx, Hinv, box, poly, wide, strides, m, mod_px, X, Y, 
             X[p] = ux
             Y[p] = uy
             V[p] = gray[r, c]
+            Q[p] = blur_class(r, c)
             p += 1
     return p
 
@@ -213,9 +225,10 @@ def classify_points(X, Y, n, Hinv, table, m, Gr, B):
 
 
 @njit
-def bucket(X, Y, V, Gr, B, n, G, max_pixels, mod_px):
-    """The selected pixels grouped by edge (contiguous), edges over ``max_pixels`` thinned to every k-th
-    pixel along the edge (all across it: the profile stays whole). Returns (x, y, v, starts, counts)."""
+def bucket(X, Y, V, Q, Gr, B, n, G, max_pixels, mod_px):
+    """The selected pixels grouped by edge, and within an edge by blur class (contiguous), edges over
+    ``max_pixels`` thinned to every k-th pixel along the edge (all across it: the profile stays whole).
+    Returns (x, y, v, starts (G,N_BLUR), counts (G,N_BLUR))."""
     cnt = np.zeros(G, np.int64)
     for i in range(n):
         if Gr[i] >= 0:
@@ -225,22 +238,24 @@ def bucket(X, Y, V, Gr, B, n, G, max_pixels, mod_px):
         if cnt[g] > max_pixels:
             stride[g] = int(math.ceil(cnt[g] / max_pixels))
     keep = np.zeros(n, np.bool_)
-    cnt[:] = 0
+    cnt4 = np.zeros((G, N_BLUR), np.int64)
     for i in range(n):
         g = Gr[i]
         if g >= 0 and (stride[g] == 1 or int(B[i] * mod_px) % stride[g] == 0):
             keep[i] = True
-            cnt[g] += 1
-    starts = np.zeros(G, np.int64)
+            cnt4[g, Q[i]] += 1
+    starts = np.zeros((G, N_BLUR), np.int64)
     acc = 0
     for g in range(G):
-        starts[g] = acc
-        acc += cnt[g]
+        for k in range(N_BLUR):
+            starts[g, k] = acc
+            acc += cnt4[g, k]
     x, y, v = np.empty(acc), np.empty(acc), np.empty(acc)
     off = starts.copy()
     for i in range(n):
         if keep[i]:
-            g = Gr[i]
-            x[off[g]], y[off[g]], v[off[g]] = X[i], Y[i], V[i]
-            off[g] += 1
-    return x, y, v, starts, cnt
+            g, k = Gr[i], Q[i]
+            j = off[g, k]
+            x[j], y[j], v[j] = X[i], Y[i], V[i]
+            off[g, k] = j + 1
+    return x, y, v, starts, cnt4

@@ -1,8 +1,11 @@
 """The edge fit compiled (numba): each edge group's pixels fitted as a blurred step by Levenberg-Marquardt,
 the intensity levels it starts from, and the precision of each fitted line.
 
-Edge model: parameters (theta, rho, a, b, log sigma), intensity a + b Phi((cos theta x + sin theta y - rho)
-/ sigma) in undistorted pixel coordinates, the normal (cos theta, sin theta) pointing to the white side.
+Edge model: parameters (theta, rho, a, b, log sigma, three more log sigmas), intensity a + b Phi((cos theta x
++ sin theta y - rho) / sigma_c) in undistorted pixel coordinates, the normal (cos theta, sin theta) pointing
+to the white side, sigma_c the blur of the pixel's site c in a 2 x 2 colour mosaic (``edge_groups.blur_class``):
+tied to the camera's site variances as sigma_c^2 = sigma^2 + n' V_c n (``site_blur``, V_c = 0 for a camera
+not measured), or free, one log sigma per site, for measuring V_c.
 Why compiled: a frame holds a dozen markers of ten to twenty edges, fitted by a handful of iterations over a
 few hundred pixels each; in numpy each step is dozens of small array operations whose overhead, not
 arithmetic, sets the time. ``tests/oracles.py`` holds the numpy version these are tested against.
@@ -15,11 +18,15 @@ import math
 import numpy as np
 
 from mapper import small_linalg
+from mapper.detection import edge_groups
+from mapper.detection.edge_groups import N_BLUR
 from mapper.jit import njit
 from mapper.small_linalg import inv
 
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 INV_SQRT2 = 1.0 / math.sqrt(2.0)
+NP = 4 + N_BLUR         # parameters of an edge: theta, rho, a, b, log sigma of each blur class
+BLUR_RIDGE = 0.01       # x b^2: the ridge on each blur's normal equation (a pixel gives at most 0.06 b^2)
 
 
 @njit(inline="always", fastmath=True)
@@ -34,65 +41,90 @@ def phi_Phi(z):
     return INV_SQRT_2PI * e, 0.5 * (1.0 + (y if z >= 0 else -y))
 
 
-@njit(fastmath=True)
-def normal_equations(x, y, v, s0, n, q, A, g):
-    """Cost of edge parameters q (theta, rho, a, b, log sigma) over pixels s0..s0+n, and the Gauss-Newton
-    normal equations (A, g) there. Model: a + b Phi((cos theta x + sin theta y - rho) / sigma). Written with
-    scalar accumulators so the loop vectorises (the refiner spends most of its time here)."""
+@njit(fastmath=True, deps=(edge_groups,))
+def normal_equations(x, y, v, st, ct, q, A, g, blur_var):
+    """Cost of edge parameters q (theta, rho, a, b, log sigma, then three more log sigmas) over one group's
+    pixels, those of blur class c at st[c]..st[c]+ct[c], and the Gauss-Newton normal equations (A, g)
+    there. Model: a + b Phi((cos theta x + sin theta y - rho) / sigma_c). With ``blur_var`` (N_BLUR,3) the
+    classes' blurs are tied: sigma_c^2 = sigma^2 + n' V_c n, V_c = [[Vxx, Vxy], [Vxy, Vyy]] from blur_var[c]
+    and n the edge's normal, and q[5:] stay put; with an empty blur_var each class has its own sigma_c =
+    exp(q[4 + c]). Written with scalar accumulators, one loop per class, so the loops vectorise (the
+    refiner spends most of its time here)."""
     c, s = math.cos(q[0]), math.sin(q[0])
-    sig = math.exp(min(max(q[4], -6.0), 3.0))
-    isig = 1.0 / sig
     rho, a0, b0 = q[1], q[2], q[3]
-    a00 = a01 = a02 = a03 = a04 = a11 = a12 = a13 = a14 = a22 = a23 = a24 = a33 = a34 = a44 = 0.0
-    g0 = g1 = g2 = g3 = g4 = 0.0
+    tied = blur_var.shape[0] == N_BLUR
+    sig2 = math.exp(2.0 * min(max(q[4], -6.0), 3.0))
+    a00 = a01 = a02 = a03 = a11 = a12 = a13 = a22 = a23 = a33 = 0.0
+    g0 = g1 = g2 = g3 = 0.0
     tot = 0.0
-    for i in range(s0, s0 + n):
-        z = (c * x[i] + s * y[i] - rho) * isig
-        phi, Phi = phi_Phi(z)
-        r = a0 + b0 * Phi - v[i]
-        tot += r * r
-        gg = b0 * phi * isig
-        j0 = gg * (-s * x[i] + c * y[i])
-        j1 = -gg
-        j3 = Phi
-        j4 = -b0 * phi * z
-        g0 += j0 * r
-        g1 += j1 * r
-        g2 += r
-        g3 += j3 * r
-        g4 += j4 * r
-        a00 += j0 * j0
-        a01 += j0 * j1
-        a02 += j0
-        a03 += j0 * j3
-        a04 += j0 * j4
-        a11 += j1 * j1
-        a12 += j1
-        a13 += j1 * j3
-        a14 += j1 * j4
-        a22 += 1.0
-        a23 += j3
-        a24 += j4
-        a33 += j3 * j3
-        a34 += j3 * j4
-        a44 += j4 * j4
-    A[0, 0], A[0, 1], A[0, 2], A[0, 3], A[0, 4] = a00, a01, a02, a03, a04
-    A[1, 1], A[1, 2], A[1, 3], A[1, 4] = a11, a12, a13, a14
-    A[2, 2], A[2, 3], A[2, 4] = a22, a23, a24
-    A[3, 3], A[3, 4] = a33, a34
-    A[4, 4] = a44
-    for i in range(5):
+    A[:, :] = 0.0
+    g[:] = 0.0
+    for k in range(N_BLUR):
+        if tied:
+            var = sig2 + c * c * blur_var[k, 0] + 2.0 * c * s * blur_var[k, 1] + s * s * blur_var[k, 2]
+            var = max(var, 1e-4)
+            sig, w4, col = math.sqrt(var), sig2 / var, 4            # d sigma_c / d log sigma = sigma^2 / sigma_c
+        else:
+            sig, w4, col = math.exp(min(max(q[4 + k], -6.0), 3.0)), 1.0, 4 + k
+        isig = 1.0 / sig
+        a04 = a14 = a24 = a34 = a44 = g4 = 0.0
+        for i in range(st[k], st[k] + ct[k]):
+            z = (c * x[i] + s * y[i] - rho) * isig
+            phi, Phi = phi_Phi(z)
+            r = a0 + b0 * Phi - v[i]
+            tot += r * r
+            gg = b0 * phi * isig
+            j0 = gg * (-s * x[i] + c * y[i])
+            j1 = -gg
+            j3 = Phi
+            j4 = -b0 * phi * z * w4
+            g0 += j0 * r
+            g1 += j1 * r
+            g2 += r
+            g3 += j3 * r
+            g4 += j4 * r
+            a00 += j0 * j0
+            a01 += j0 * j1
+            a02 += j0
+            a03 += j0 * j3
+            a04 += j0 * j4
+            a11 += j1 * j1
+            a12 += j1
+            a13 += j1 * j3
+            a14 += j1 * j4
+            a22 += 1.0
+            a23 += j3
+            a24 += j4
+            a33 += j3 * j3
+            a34 += j3 * j4
+            a44 += j4 * j4
+        A[0, col] += a04
+        A[1, col] += a14
+        A[2, col] += a24
+        A[3, col] += a34
+        A[col, col] += a44
+        g[col] += g4
+    # a class with few pixels on the slope barely constrains its blur (and a tied fit's q[5:] not at all): a
+    # ridge worth a sixth of one pixel's information keeps the step finite (it damps; the cost, and so the
+    # solution, are unchanged)
+    for k in range(N_BLUR):
+        A[4 + k, 4 + k] += BLUR_RIDGE * b0 * b0
+    A[0, 0], A[0, 1], A[0, 2], A[0, 3] = a00, a01, a02, a03
+    A[1, 1], A[1, 2], A[1, 3] = a11, a12, a13
+    A[2, 2], A[2, 3] = a22, a23
+    A[3, 3] = a33
+    for i in range(NP):
         for j in range(i):
             A[i, j] = A[j, i]
-    g[0], g[1], g[2], g[3], g[4] = g0, g1, g2, g3, g4
+    g[0], g[1], g[2], g[3] = g0, g1, g2, g3
     return tot
 
 
-@njit(inline="always")
+@njit(inline="always", deps=(edge_groups,))
 def _damped_step(A, g, lam, L, step):
-    """step = -(A + lam diag(A)) ^-1 g for the 5x5 normal equations, by Cholesky (a LAPACK call per
+    """step = -(A + lam diag(A)) ^-1 g for the NP x NP normal equations, by Cholesky (a LAPACK call per
     iteration cost as much as the pixels). Returns False when the damped matrix is not positive definite."""
-    for i in range(5):
+    for i in range(NP):
         for j in range(i + 1):
             s = A[i, j] + (lam * (A[i, i] + 1e-9) if i == j else 0.0)
             for k in range(j):
@@ -103,55 +135,65 @@ def _damped_step(A, g, lam, L, step):
                 L[i, i] = math.sqrt(s)
             else:
                 L[i, j] = s / L[j, j]
-    for i in range(5):                      # L y = -g
+    for i in range(NP):                     # L y = -g
         s = -g[i]
         for k in range(i):
             s -= L[i, k] * step[k]
         step[i] = s / L[i, i]
-    for i in range(4, -1, -1):              # L^T x = y
+    for i in range(NP - 1, -1, -1):         # L^T x = y
         s = step[i]
-        for k in range(i + 1, 5):
+        for k in range(i + 1, NP):
             s -= L[k, i] * step[k]
         step[i] = s / L[i, i]
     return True
 
 
-@njit
-def fit_edges(x, y, v, starts, counts, P, iterations, A_out):
-    """Per edge group: Levenberg-Marquardt from P[k] (updated in place). Each trial point is visited once,
-    for its cost and its normal equations together (kept when the step is taken). Returns the costs; the
-    normal matrices at the solutions go to A_out (n,5,5)."""
+@njit(deps=(edge_groups,))
+def settled(step):
+    """Settled in every parameter (a blur still moving would still move the edge: tone curves make the
+    profile asymmetric), each step far below what could move the edge by a thousandth of a pixel; the
+    corners' noise is tens of times that."""
+    if not (abs(step[1]) < 1e-3 and abs(step[0]) < 1e-5 and abs(step[2]) < 0.05 and abs(step[3]) < 0.05):
+        return False
+    for k in range(N_BLUR):
+        if not abs(step[4 + k]) < 1e-3:
+            return False
+    return True
+
+
+@njit(deps=(edge_groups,))
+def fit_edges(x, y, v, starts, counts, P, iterations, A_out, blur_var):
+    """Per edge group k: Levenberg-Marquardt from P[k] (NP parameters, updated in place), its pixels of
+    blur class c at starts[k, c]..+counts[k, c]. Each trial point is visited once, for its cost and its
+    normal equations together (kept when the step is taken). Returns the costs; the normal matrices at the
+    solutions go to A_out (n,NP,NP)."""
     n = P.shape[0]
     cost_out = np.zeros(n)
-    A, g = np.zeros((5, 5)), np.zeros(5)
-    An, gn = np.zeros((5, 5)), np.zeros(5)
-    L = np.zeros((5, 5))
-    step = np.zeros(5)
-    p = np.zeros(5)
-    q = np.zeros(5)
+    A, g = np.zeros((NP, NP)), np.zeros(NP)
+    An, gn = np.zeros((NP, NP)), np.zeros(NP)
+    L = np.zeros((NP, NP))
+    step = np.zeros(NP)
+    p = np.zeros(NP)
+    q = np.zeros(NP)
     for k in range(n):
-        s0, m = starts[k], counts[k]
+        st, ct = starts[k], counts[k]
         p[:] = P[k]
         lam = 1e-3
-        C = normal_equations(x, y, v, s0, m, p, A, g)
+        C = normal_equations(x, y, v, st, ct, p, A, g, blur_var)
         for _ in range(iterations):
             if not _damped_step(A, g, lam, L, step):
                 lam *= 10.0
                 continue
-            for a in range(5):
+            for a in range(NP):
                 q[a] = p[a] + step[a]
-            Cn = normal_equations(x, y, v, s0, m, q, An, gn)
+            Cn = normal_equations(x, y, v, st, ct, q, An, gn, blur_var)
             if Cn < C:
                 p[:] = q
                 C = Cn
                 A[:, :] = An
                 g[:] = gn
                 lam = max(lam * 0.3, 1e-12)
-                # settled in every parameter (a blur still moving would still move the edge: tone curves make
-                # the profile asymmetric), each step far below what could move the edge by a thousandth of a
-                # pixel; the corners' noise is tens of times that
-                if (abs(step[1]) < 1e-3 and abs(step[0]) < 1e-5 and abs(step[4]) < 1e-3 and abs(step[2]) < 0.05
-                        and abs(step[3]) < 0.05):
+                if settled(step):
                     break
             else:
                 lam *= 10.0
@@ -197,10 +239,10 @@ def levels(v, starts, counts, lo_q, hi_q):
     return lo, hi
 
 
-@njit(deps=(small_linalg,))
+@njit(deps=(small_linalg, edge_groups))
 def line_statistics(x, y, starts, counts, P, C, AA):
     """Per fitted group: the standard deviations of its line's distance at the centroid of its pixels and of
-    its angle (from the fit's normal equations AA (G,5,5), scaled by the residual variance), and that
+    its angle (from the fit's normal equations AA (G,NP,NP), scaled by the residual variance), and that
     centroid."""
     G = P.shape[0]
     sd_d = np.zeros(G)
@@ -209,10 +251,10 @@ def line_statistics(x, y, starts, counts, P, C, AA):
     for k in range(G):
         s0, n = starts[k], counts[k]
         A = AA[k].copy()
-        for a in range(5):
+        for a in range(NP):
             A[a, a] = A[a, a] * (1.0 + 1e-9) + 1e-6     # a degenerate fit (no slope left) stays invertible
         Ai = inv(A)
-        s2 = C[k] / max(n - 5, 1)
+        s2 = C[k] / max(n - NP, 1)
         c, s = math.cos(P[k, 0]), math.sin(P[k, 0])
         mx = 0.0
         my = 0.0

@@ -10,8 +10,8 @@ import math
 import numpy as np
 
 from mapper.detection import edge_groups, edgefit_kernel, homography_kernel
-from mapper.detection.edge_groups import TABLE_STEP, bucket, classify_points, marker_line, scan_box
-from mapper.detection.edgefit_kernel import fit_edges, levels, line_statistics
+from mapper.detection.edge_groups import N_BLUR, TABLE_STEP, bucket, classify_points, marker_line, scan_box
+from mapper.detection.edgefit_kernel import NP, fit_edges, levels, line_statistics
 from mapper.detection.homography_kernel import corner_covariance, corners_of, homography_solve
 from mapper import small_linalg
 from mapper.jit import njit
@@ -21,20 +21,25 @@ DEPS = (edge_groups, edgefit_kernel, homography_kernel, small_linalg)
 
 
 @njit(deps=DEPS)
-def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, prior, max_pixels):
+def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, prior, max_pixels):
     """One marker, one pass over its candidate pixels (cX, cY, cV, the first nc): classify them through the
     marker's ``group_table`` and H, fit the edges (at most ``max_pixels`` each), check them, solve H and the
-    tone bias. params: (min_pixels, reject, max_chi2, level_tolerance); prior (G,3): each group's levels and
-    log blur from the pass before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner
-    covariance (4,2,2), the groups' (a, b, log sigma) (G,3))."""
+    tone bias. params: (min_pixels, reject, max_chi2, level_tolerance); blur_var: the blur classes' variances
+    (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
+    before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner covariance (4,2,2), the groups'
+    (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR))."""
     min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
     G = 4 * (m - 1)
-    fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior)
+    fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior, np.zeros((G, N_BLUR), np.int64))
     Hinv = inv3(H)
     Gr = np.empty(nc, np.int64)
     B = np.empty(nc)
     classify_points(cX, cY, nc, Hinv, table, m, Gr, B)
-    X, Y, V, starts_all, cnt = bucket(cX, cY, cV, Gr, B, nc, G, max_pixels, mod_px)
+    X, Y, V, starts4, cnt4 = bucket(cX, cY, cV, cQ, Gr, B, nc, G, max_pixels, mod_px)
+    cnt = np.zeros(G, np.int64)
+    for g in range(G):
+        for k in range(N_BLUR):
+            cnt[g] += cnt4[g, k]
     # the groups with enough pixels (all four outer edges are needed)
     ng = 0
     for g in range(G):
@@ -54,9 +59,12 @@ def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, p
             n_outer += 1
     if n_outer < 4:
         return fail
-    st, ct = starts_all[gidx], cnt[gidx]
+    st4, ct4 = np.empty((ng, N_BLUR), np.int64), np.empty((ng, N_BLUR), np.int64)
+    for t in range(ng):
+        st4[t], ct4[t] = starts4[gidx[t]], cnt4[gidx[t]]
+    st, ct = st4[:, 0].copy(), cnt[gidx]                   # each group's pixels, all classes
     lo, hi = levels(V, st, ct, 0.15, 0.85)
-    P = np.zeros((ng, 5))
+    P = np.zeros((ng, NP))
     for t in range(ng):
         L0, L1, L2 = marker_line(gside[t], gk[t], m)
         l0 = Hinv[0, 0] * L0 + Hinv[1, 0] * L1 + Hinv[2, 0] * L2
@@ -67,20 +75,22 @@ def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, p
         P[t, 1] = -l2 / nn
         pr = prior[gidx[t]]
         if math.isfinite(pr[0]):
-            P[t, 2], P[t, 3], P[t, 4] = pr[0], pr[1], pr[2]
+            P[t, 2:] = pr
         else:
             P[t, 2] = lo[t]
             P[t, 3] = hi[t] - lo[t]
-    AA = np.zeros((ng, 5, 5))
-    C = fit_edges(X, Y, V, st, ct, P, 6, AA)
-    levels_out = np.full((G, 3), np.nan)
+    AA = np.zeros((ng, NP, NP))
+    C = fit_edges(X, Y, V, st4, ct4, P, 6, AA, blur_var)
+    levels_out = np.full((G, NP - 2), np.nan)
+    pixels_out = np.zeros((G, N_BLUR), np.int64)
     for t in range(ng):
-        levels_out[gidx[t], 0], levels_out[gidx[t], 1], levels_out[gidx[t], 2] = P[t, 2], P[t, 3], P[t, 4]
+        levels_out[gidx[t]] = P[t, 2:]
+        pixels_out[gidx[t]] = ct4[t]
     good = np.zeros(ng, np.bool_)
     for t in range(ng):
         rms = math.sqrt(C[t] / max(ct[t], 1))
-        good[t] = (P[t, 3] > 8.0 and math.exp(P[t, 4]) < 4.0 and rms < 0.25 * abs(P[t, 3])
-                   and math.isfinite(P[t, 1]))
+        blur = math.exp(np.mean(P[t, 4:]))              # the classes' geometric mean
+        good[t] = P[t, 3] > 8.0 and blur < 4.0 and rms < 0.25 * abs(P[t, 3]) and math.isfinite(P[t, 1])
     # the four outer edges see the same ink and paper: levels that disagree mean a window off the border
     ob = np.zeros(4)
     oa = np.zeros(4)
@@ -110,12 +120,12 @@ def refine_marker(cX, cY, cV, nc, H, table, m, mod_px, params, tone_invariant, p
         return fail
     if not tone_invariant:
         bias[:] = 0.0
-    return True, Hn, bias, chi2, corner_covariance(Hn, JtJ, chi2, m), levels_out
+    return True, Hn, bias, chi2, corner_covariance(Hn, JtJ, chi2, m), levels_out, pixels_out
 
 
 @njit(deps=DEPS)
-def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant, caps, settle,
-                 accept, settle_first, priors):
+def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant, blur_var,
+                 caps, settle, accept, settle_first, priors, site_pixels):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
     the windows close), until the corners move less than ``settle`` px or twice their own standard
@@ -126,9 +136,11 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
     Hs (n,3,3) start and result; boxes (n,4) and polys (n,P,2) where each marker's candidates may lie
     (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
     (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
-    seen; which (n,) each marker's row in them; ok (n,) in and out; priors (n,G,3) each marker's edge levels
-    and log blur to start from (NaN: none; a tracked marker's from the frame before), and its result. Returns (bias (n,4) px, chi2 (n,),
-    corner covariance (n,4,2,2) undistorted px^2, passes (n,) int)."""
+    seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in ``refine_marker``;
+    priors (n,G,NP-2) each marker's edge levels and log blurs to start from (NaN: none; a tracked marker's
+    from the frame before), and its result; site_pixels (n,G,N_BLUR) out: each edge's pixels of each blur
+    class in the last pass. Returns (bias (n,4) px, chi2 (n,), corner covariance (n,4,2,2) undistorted px^2,
+    passes (n,) int)."""
     tables, wides, wide_areas = bank
     n = Hs.shape[0]
     m = int(round(tables.shape[1] * TABLE_STEP)) - 2
@@ -144,23 +156,25 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
         H = Hs[i].copy()
         box = boxes[i]
         area = (box[1] - box[0]) * (box[3] - box[2])
-        cX, cY, cV = np.empty(area), np.empty(area), np.empty(area)
+        cX, cY, cV, cQ = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
         w = which[i]
         strides = np.ones(wide_areas.shape[1], np.int64)
         for g in range(wide_areas.shape[1]):
             expected = wide_areas[w, g] * mods[i] * mods[i]
             strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
-        nc = scan_box(rx, ry, gray, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV)
+        nc = scan_box(rx, ry, gray, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV, cQ)
         moved = np.inf
         noise = 0.0
         prior = priors[i].copy()
         for p in range(caps.shape[0]):
-            res = refine_marker(cX, cY, cV, nc, H, tables[w], m, mods[i], params, tone_invariant, prior, caps[p])
+            res = refine_marker(cX, cY, cV, cQ, nc, H, tables[w], m, mods[i], params, tone_invariant, blur_var, prior,
+                                caps[p])
             passes[i] = p + 1
             if not res[0]:
                 moved = np.inf
                 break
             prior = res[5]
+            site_pixels[i] = res[6]
             corners_of(H, m, before)
             corners_of(res[1], m, after)
             H = res[1]

@@ -18,6 +18,7 @@ from ramdesign.provenance import provenance
 from ramdesign.transforms import invert_T, rigid_fit
 
 from mapper.camera import Camera
+from mapper.detection.corners import EdgeRefiner
 from mapper.detection.detect import account, describe_account, detect_all
 from mapper.detection.video import open_video
 from mapper.solve.mapping import MapperConfig, MapResult, build_map
@@ -68,8 +69,9 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         check_output_dir(Path(report), force=force, flag="--report ")
     valid = set(design_map.ids) if design_map is not None else None
 
+    refiner = EdgeRefiner.for_camera(camera, d) if refine else None
     dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, refine=refine,
-                      predict=True)
+                      predict=True, refiner=refiner)
     if len(dets) == 0:
         raise UserError(f"{input_spec}: no frame could be read")
     damaged = source.check_complete()
@@ -78,6 +80,8 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     detected = account(dets)
     if not quiet:
         print(describe_account(detected), file=sys.stderr, flush=True)
+        if refiner is not None:
+            print(refiner.site_blur.describe(), file=sys.stderr, flush=True)
     if verbose:
         print(f"bundle adjustment of {sum(len(x.ids) for x in dets)} marker detections ...", file=sys.stderr,
               flush=True)
@@ -113,6 +117,8 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                   f"({design_check['rms_mm']:.1f} mm RMS apart): is --marker-mm ({marker_mm:g} mm) the printed "
                   "marker side, and is it this target's design?", file=sys.stderr, flush=True)
     summary["detections"] = detected
+    if refiner is not None:
+        summary["pixel_site_blur"] = refiner.site_blur.as_json()
     if design is not None:      # relative to the map's folder: the two usually move together (ram view reads it)
         summary["design"] = os.path.relpath(final_path(Path(design).resolve()),
                                             Path(final_path(out.resolve())).parent)
