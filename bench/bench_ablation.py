@@ -6,11 +6,13 @@ station (its bias: what a static robot pose keeps, and what sets the worst stati
 ``bench_estimate.py``), and the frame-to-frame scatter about that mean (its noise). ``--no-noise`` renders
 without sensor noise, so that what is left is the processing itself. Steps: the tone curve with its black
 pedestal, Bayer mosaic with bilinear or OpenCV's edge-aware demosaicing, the unsharp mask, JPEG quality 80,
-and all of them (the webcam profile); ``--grey rgb`` makes the grey image (R + 2G + B) / 4 from the colour
-frame instead of the JPEG luma (a test of whether demosaicing's error comes from the luma's unequal red and
-blue weights).
+and all of them (the webcam profile; ``--profile`` takes another's steps apart); ``--grey rgb`` makes the grey
+image (R + 2G + B) / 4 from the colour frame instead of the JPEG luma (a test of whether demosaicing's error
+comes from the luma's unequal red and blue weights). The pixel sites' blur is measured from each variant's
+first frames, as the commands do; ``--no-site-blur`` leaves it out.
 
-    python bench/bench_ablation.py [--frames 40] [--no-noise] [--grey luma|rgb] [--json out.json]
+    python bench/bench_ablation.py [--frames 40] [--no-noise] [--grey luma|rgb] [--profile webcam|phone|filmic]
+        [--no-site-blur] [--json out.json]
 """
 
 from __future__ import annotations
@@ -22,18 +24,22 @@ import sys
 import numpy as np
 
 
-def variants():
+def variants(profile: str = "webcam"):
+    """Each step of ``profile``'s processing alone (with the edge-aware demosaic beside the webcam's
+    bilinear one), then all of it: name -> (processing, JPEG quality; 100: none)."""
     from mapper.sim.camera_processing import PROFILES, CameraProcessing
 
-    web = PROFILES["webcam"]
-    return {"linear": (CameraProcessing("linear"), 100),
-            "tone curve": (CameraProcessing("tone", web.tone), 100),
-            "Bayer, bilinear": (CameraProcessing("bayer", bayer=True, demosaic="bilinear"), 100),
-            "Bayer, edge-aware": (CameraProcessing("bayer_ea", bayer=True, demosaic="edge_aware"), 100),
-            "unsharp mask": (CameraProcessing("sharpen", sharpen_amount=web.sharpen_amount,
-                                              sharpen_sigma_px=web.sharpen_sigma_px), 100),
-            "JPEG 80": (CameraProcessing("jpeg"), web.jpeg_quality),
-            "webcam (all)": (web, web.jpeg_quality)}
+    p = PROFILES[profile]
+    out = {"linear": (CameraProcessing("linear"), 100),
+           "tone curve": (CameraProcessing("tone", p.tone), 100),
+           f"Bayer, {p.demosaic}": (CameraProcessing("bayer", bayer=True, demosaic=p.demosaic), 100)}
+    if profile == "webcam":
+        out["Bayer, edge_aware"] = (CameraProcessing("bayer_ea", bayer=True, demosaic="edge_aware"), 100)
+    out |= {"unsharp mask": (CameraProcessing("sharpen", sharpen_amount=p.sharpen_amount,
+                                              sharpen_sigma_px=p.sharpen_sigma_px), 100),
+            f"JPEG {p.jpeg_quality}": (CameraProcessing("jpeg"), p.jpeg_quality),
+            f"{profile} (all)": (p, p.jpeg_quality)}
+    return out
 
 
 def grey_of(img: np.ndarray, quality: int, mode: str) -> np.ndarray:
@@ -54,10 +60,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40, help="frames in all, shared by the five stations")
     ap.add_argument("--no-noise", action="store_true")
     ap.add_argument("--grey", choices=("luma", "rgb"), default="luma")
+    ap.add_argument("--profile", choices=("webcam", "phone", "filmic"), default="webcam",
+                    help="the camera profile whose steps are taken apart")
+    ap.add_argument("--no-site-blur", action="store_true", help="every pixel site blurs alike (as before)")
     ap.add_argument("--json")
     args = ap.parse_args()
 
     from mapper.camera import thesis_webcam
+    from mapper.detection import site_blur
     from mapper.detection.corners import EdgeRefiner
     from mapper.detection.detect import detect_one, make_detector
     from mapper.sim.simulate import SimConfig, Simulator
@@ -71,10 +81,19 @@ def main() -> None:
                     SimConfig(trajectory="stations", frames=args.frames, seed=3, **noise))
     ref = EdgeRefiner.for_camera(cam, cfg.dict_info)
     det = make_detector(cfg.dict_info)
-    out = {"frames": args.frames, "noise": not args.no_noise, "grey": args.grey, "steps": {}}
-    for name, (proc, quality) in variants().items():
+    out = {"frames": args.frames, "noise": not args.no_noise, "grey": args.grey, "profile": args.profile,
+           "site_blur": not args.no_site_blur, "steps": {}}
+    for name, (proc, quality) in variants(args.profile).items():
         sim.processing, sim._wb_gains = proc, np.ones(3)         # exact white balance: the step alone
         errs: dict[tuple[int, int], list] = {}
+        ref.site_blur = None
+        if not args.no_site_blur:                                # measured from the first frames, as ram does
+            def found(gray):
+                fd = detect_one(0, gray, det, None, None)
+                return fd.ids, fd.corners
+
+            site_blur.primed(ref, ((k, grey_of(sim.camera_image(k)[0], quality, args.grey))
+                                   for k in range(site_blur.SAMPLE_FRAMES)), found)
         for k in range(len(sim)):
             img, truth = sim.camera_image(k)
             fd = detect_one(k, grey_of(img, quality, args.grey), det, ref, None)

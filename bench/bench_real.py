@@ -37,7 +37,9 @@ SETS = {
     "OpenCV tutorial photos": dict(path=DATA / "opencv_aruco_calibration", board=(5, 7, 40.0, 20.0, "DICT_6X6_250"),
                                    invert=False, flip=False),
 }
-METHODS = ("ours", "ours, outer edges only", "OpenCV SUBPIX", "OpenCV APRILTAG", "OpenCV CONTOUR")
+METHODS = ("ours", "ours, pixel sites alike", "ours, outer edges only", "OpenCV SUBPIX", "OpenCV APRILTAG",
+           "OpenCV CONTOUR")
+OURS = 3                  # the first three methods are our refiner's
 
 
 def _perimeter(c: np.ndarray) -> float:
@@ -63,6 +65,7 @@ def study(name: str, spec: dict) -> dict:
     from mapper.calibration.board import BoardConfig
     from mapper.calibration.calibrate import calibrate_views, detect_views
     from mapper.camera.rays import undistort_pixels
+    from mapper.detection import site_blur
     from mapper.detection.corners import EdgeRefiner
     from mapper.detection.video import open_video
 
@@ -74,22 +77,34 @@ def study(name: str, spec: dict) -> dict:
     fx = cam.K[0, 0]
     obj = np.asarray(board.cv_board().getChessboardCorners(), float)[:, :2]
     marker_obj = {i: c[:, :2] for i, c in board.markers()}
-    refiners = {"ours": EdgeRefiner.for_camera(cam, d),
+    refiners = {"ours": EdgeRefiner.for_camera(cam, d), "ours, pixel sites alike": EdgeRefiner.for_camera(cam, d),
                 "ours, outer edges only": EdgeRefiner.for_camera(cam, d, tone_invariant=False)}
     by_view = {v.frame: v for v in views}
     rows = {m: [] for m in METHODS}
-    for k, gray in src:
-        if k not in by_view or len(by_view[k].ids) < 12:
-            continue
-        if spec["flip"]:
-            gray = cv2.flip(gray, 1)
-        if spec["invert"]:
-            gray = 255 - gray
+
+    def frames():
+        for k, gray in src:
+            if k not in by_view or len(by_view[k].ids) < 12:
+                continue
+            if spec["flip"]:
+                gray = cv2.flip(gray, 1)
+            if spec["invert"]:
+                gray = 255 - gray
+            yield k, gray
+
+    def subpix(gray):
+        sub = _opencv_corners(gray, d, "OpenCV SUBPIX")
+        ids = np.array(sorted(sub), int)
+        return ids, np.array([sub[i] for i in ids]).reshape(-1, 4, 2)
+
+    # the pixel sites' blur measured from the first frames, as the commands do
+    site_blur.primed(refiners["ours"], frames(), subpix)
+    for k, gray in frames():
         v = by_view[k]
         Hb, _ = cv2.findHomography(obj[v.ids], undistort_pixels(cam, v.corners) * fx)
         if Hb is None:
             continue
-        found = {m: _opencv_corners(gray, d, m) for m in METHODS[2:]}
+        found = {m: _opencv_corners(gray, d, m) for m in METHODS[OURS:]}
         sub = found["OpenCV SUBPIX"]
         ids = np.array(sorted(sub), int)
         if len(ids) == 0:
@@ -107,7 +122,7 @@ def study(name: str, spec: dict) -> dict:
                 side = _perimeter(pred) / 4.0
                 rows[m].append((_perimeter(c) / _perimeter(pred) - 1.0, side,
                                 float(np.sqrt(np.mean(np.sum((c - pred) ** 2, axis=1))))))
-    out = {"frames": len(by_view), "camera_fx": float(fx)}
+    out = {"frames": len(by_view), "camera_fx": float(fx), "site_blur": refiners["ours"].site_blur.as_json()}
     for m, rr in rows.items():
         if len(rr) < 5:
             out[m] = {"markers": len(rr)}

@@ -72,8 +72,10 @@ def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var):
         if tied:
             sig2 = np.exp(2 * np.clip(q[4], -6, 3))
             V = blur_var[cs]
-            var = np.maximum(sig2 + c * c * V[:, 0] + 2 * c * s * V[:, 1] + s * s * V[:, 2], 1e-4)
-            sig, w4 = np.sqrt(var), sig2 / var
+            var = sig2 + c * c * V[:, 0] + 2 * c * s * V[:, 1] + s * s * V[:, 2]
+            w4 = np.where(var < 0.25 * sig2, 1.0, sig2 / var)
+            var = np.maximum(var, 0.25 * sig2)
+            sig = np.sqrt(var)
         else:
             sig, w4 = np.exp(np.clip(q[4 + cs], -6, 3)), np.ones(len(xs))
         z = (c * xs + s * ys - q[1]) / sig

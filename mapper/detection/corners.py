@@ -87,8 +87,9 @@ class Refinement:
     covariance (n,4,2,2) px^2 of each corner (zero where not refined), bias (n,4) px (the tone bias each
     side's edges showed towards black), chi2 (n,) per residual of the homography fit, passes (n,) made,
     reason (n,) why a marker was not refined (REASONS; 0 where it was), module_px (n,) its smallest module;
-    log_blur (n,G,N_BLUR) each edge group's fitted log blur of each pixel site and site_pixels (n,G,N_BLUR)
-    its pixels there (zero where not fitted; ``site_blur`` reads them)."""
+    log_blur (n,G,N_BLUR) each edge group's fitted log blur of each pixel site, site_pixels (n,G,N_BLUR)
+    its pixels there and edge_rss (n,G) its fit's sum of squared residuals, grey levels^2 (zero where not
+    fitted; ``site_blur`` reads them)."""
 
     corners: np.ndarray
     ok: np.ndarray
@@ -100,6 +101,7 @@ class Refinement:
     module_px: np.ndarray
     log_blur: np.ndarray
     site_pixels: np.ndarray
+    edge_rss: np.ndarray
 
     @property
     def sigma_px(self) -> np.ndarray:
@@ -191,10 +193,10 @@ class EdgeRefiner:
         return r.corners, r.ok
 
     def measure(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *,
-                predicted: bool = False, free_blur: bool = False) -> Refinement:
+                predicted: bool = False, site_var: np.ndarray | None = None) -> Refinement:
         """``refine`` with each corner's covariance, each side's tone bias and why a marker was not refined.
-        ``free_blur``: fit each pixel site's blur per edge instead of the camera's ``site_blur`` (what
-        ``site_blur.estimate`` measures the camera from)."""
+        ``site_var``: the pixel sites' blur variances (N_BLUR,3) to use instead of the camera's
+        ``site_blur``, or an empty (0,3) array to fit each site's blur per edge (``site_blur.estimate``)."""
         corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
         n = len(corners)
         m = self.dictionary.modules
@@ -202,9 +204,10 @@ class EdgeRefiner:
         G = 4 * (m - 1)
         priors = np.full((n, G, edgefit_kernel.NP - 2), np.nan)
         site_pixels = np.zeros((n, G, edge_groups.N_BLUR), np.int64)
+        edge_rss = np.zeros((n, G))
         if n == 0:
             return Refinement(corners, np.zeros(0, bool), np.zeros((0, 4, 2, 2)), np.zeros((0, 4)), np.zeros(0),
-                              np.zeros(0, np.int64), reason, np.zeros(0), priors[..., 2:], site_pixels)
+                              np.zeros(0, np.int64), reason, np.zeros(0), priors[..., 2:], site_pixels, edge_rss)
         fx = float(self.camera.K[0, 0])
         H, W = gray.shape[:2]
         cu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx
@@ -241,8 +244,8 @@ class EdgeRefiner:
                         priors[k] = last[int(i)]
             bias, chi2, cov, passes = refine_kernel.refine_frame(
                 self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes, self.outlines(Hs, fx, m), bank,
-                which, mods, ok, params, self.tone_invariant, self._blur_var(free_blur), caps, SETTLE_PX, ACCEPT_PX,
-                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels)
+                which, mods, ok, params, self.tone_invariant, self._site_var(site_var), caps, SETTLE_PX, ACCEPT_PX,
+                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels, edge_rss)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:
@@ -257,12 +260,12 @@ class EdgeRefiner:
         cov = cov + SIGMA_FLOOR_PX ** 2 * np.eye(2)
         return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
                           np.where(ok, chi2, 0.0), passes, reason, mods, priors[..., 2:],
-                          np.where(ok[:, None, None], site_pixels, 0))
+                          np.where(ok[:, None, None], site_pixels, 0), np.where(ok[:, None], edge_rss, 0.0))
 
-    def _blur_var(self, free: bool) -> np.ndarray:
-        """The edge fit's blur classes: (0,3) for a free blur per class, else the camera's (N_BLUR,3)."""
-        if free:
-            return np.zeros((0, 3))
+    def _site_var(self, given: np.ndarray | None) -> np.ndarray:
+        """The edge fit's blur classes: ``given``, else the camera's (N_BLUR,3)."""
+        if given is not None:
+            return np.ascontiguousarray(given, float)
         if self.site_blur is None:
             return np.zeros((edge_groups.N_BLUR, 3))
         return np.ascontiguousarray(self.site_blur.var_px2, float)

@@ -26,6 +26,7 @@ from mapper.small_linalg import inv
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 INV_SQRT2 = 1.0 / math.sqrt(2.0)
 NP = 4 + N_BLUR         # parameters of an edge: theta, rho, a, b, log sigma of each blur class
+MIN_SITE_VAR = 0.25     # a tied site's blur variance is at least this share of its edge's sigma^2
 BLUR_RIDGE = 0.01       # x b^2: the ridge on each blur's normal equation (a pixel gives at most 0.06 b^2)
 
 
@@ -62,8 +63,12 @@ def normal_equations(x, y, v, st, ct, q, A, g, blur_var):
     for k in range(N_BLUR):
         if tied:
             var = sig2 + c * c * blur_var[k, 0] + 2.0 * c * s * blur_var[k, 1] + s * s * blur_var[k, 2]
-            var = max(var, 1e-4)
-            sig, w4, col = math.sqrt(var), sig2 / var, 4            # d sigma_c / d log sigma = sigma^2 / sigma_c
+            w4 = sig2 / var                                         # d sigma_c / d log sigma = sigma^2 / sigma_c
+            if var < MIN_SITE_VAR * sig2:
+                # a sharp (or sharpened) edge cannot lose more than this to a site's offset: near zero the
+                # step turns hard and the fit jumps between pixels (a real webcam's edges at 0.2 px)
+                var, w4 = MIN_SITE_VAR * sig2, 1.0
+            sig, col = math.sqrt(var), 4
         else:
             sig, w4, col = math.exp(min(max(q[4 + k], -6.0), 3.0)), 1.0, 4 + k
         isig = 1.0 / sig

@@ -27,10 +27,11 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     tone bias. params: (min_pixels, reject, max_chi2, level_tolerance); blur_var: the blur classes' variances
     (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
     before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner covariance (4,2,2), the groups'
-    (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR))."""
+    (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
+    squared residuals (G,))."""
     min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
     G = 4 * (m - 1)
-    fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior, np.zeros((G, N_BLUR), np.int64))
+    fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior, np.zeros((G, N_BLUR), np.int64), np.zeros(G))
     Hinv = inv3(H)
     Gr = np.empty(nc, np.int64)
     B = np.empty(nc)
@@ -83,9 +84,11 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     C = fit_edges(X, Y, V, st4, ct4, P, 6, AA, blur_var)
     levels_out = np.full((G, NP - 2), np.nan)
     pixels_out = np.zeros((G, N_BLUR), np.int64)
+    cost_out = np.zeros(G)
     for t in range(ng):
         levels_out[gidx[t]] = P[t, 2:]
         pixels_out[gidx[t]] = ct4[t]
+        cost_out[gidx[t]] = C[t]
     good = np.zeros(ng, np.bool_)
     for t in range(ng):
         rms = math.sqrt(C[t] / max(ct[t], 1))
@@ -120,12 +123,12 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
         return fail
     if not tone_invariant:
         bias[:] = 0.0
-    return True, Hn, bias, chi2, corner_covariance(Hn, JtJ, chi2, m), levels_out, pixels_out
+    return True, Hn, bias, chi2, corner_covariance(Hn, JtJ, chi2, m), levels_out, pixels_out, cost_out
 
 
 @njit(deps=DEPS)
 def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant, blur_var,
-                 caps, settle, accept, settle_first, priors, site_pixels):
+                 caps, settle, accept, settle_first, priors, site_pixels, edge_rss):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
     the windows close), until the corners move less than ``settle`` px or twice their own standard
@@ -138,8 +141,8 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
     (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
     seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in ``refine_marker``;
     priors (n,G,NP-2) each marker's edge levels and log blurs to start from (NaN: none; a tracked marker's
-    from the frame before), and its result; site_pixels (n,G,N_BLUR) out: each edge's pixels of each blur
-    class in the last pass. Returns (bias (n,4) px, chi2 (n,), corner covariance (n,4,2,2) undistorted px^2,
+    from the frame before), and its result; site_pixels (n,G,N_BLUR) and edge_rss (n,G) out: each edge's
+    pixels of each blur class and its fit's sum of squared residuals in the last pass. Returns (bias (n,4) px, chi2 (n,), corner covariance (n,4,2,2) undistorted px^2,
     passes (n,) int)."""
     tables, wides, wide_areas = bank
     n = Hs.shape[0]
@@ -174,7 +177,7 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
                 moved = np.inf
                 break
             prior = res[5]
-            site_pixels[i] = res[6]
+            site_pixels[i], edge_rss[i] = res[6], res[7]
             corners_of(H, m, before)
             corners_of(res[1], m, after)
             H = res[1]

@@ -15,8 +15,15 @@ the freely fitted site variances to 0.007 px^2 RMS over all directions, and fitt
 with no extra parameter per edge.
 
 ``estimate`` fits a video's first frames with a free blur per site and solves V_c by least squares over the
-edges with pixels enough at every site. A grey sensor, a camera that scales its image or one with another
-mosaic gives V_c near zero, which changes nothing: the estimate needs no knowledge of the camera.
+edges with pixels enough at every site. It is modelled only on evidence: the twelve components differ
+from zero significantly (chi2), the sites' blurs differ materially (MIN_SPREAD_PX2), and the edges fit
+better with it. Measured spreads: simulated webcam 0.63 px^2, phone 0.30, filmic 0.14, random cameras
+0.34 and 0.087 (the last fits 1 % better with it, its worst station moved 0.004 mm); the linear sensor
+0.016 (chi2 12: alike); caliscope's four real webcams 0.016-0.067 px^2 (chi2 5-148), where the one whose
+pattern was significant (cam 3, 0.067 px^2: sharpened edges of 0.2-0.4 px blur, on which a free blur per
+site is unstable) lost accuracy with it (corners 0.33 -> 0.43 px from the board's saddle points): below
+0.1 px^2 the sites are modelled alike. A grey sensor, a camera that scales its image or one with another
+mosaic shows no pattern and keeps the plain fit: the estimate needs no knowledge of the camera.
 """
 
 from __future__ import annotations
@@ -34,42 +41,59 @@ SAMPLE_FRAMES = 6         # a video's first frames, fitted freely for the estima
 MIN_SITE_PIXELS = 12      # an edge takes part when every site has this many pixels in its fit
 MIN_EDGES = 40            # fewer usable edges than this: no estimate (every site blurs alike)
 MAX_LOG_BLUR_DEV = 1.0    # a site's log blur this far from its edge's mean is a failed fit, left out
+OUTLIER_FACTOR = 3.0      # edges this many times the median distance off the first fit are left out
+SIGNIFICANT_CHI2 = 33.0   # the twelve V_c components against zero (p = 0.001): alike below it
+MIN_SPREAD_PX2 = 0.1      # sites whose blurs differ by less are modelled alike (see ``estimate``)
 
 
 @dataclass(frozen=True)
 class SiteBlur:
-    """The mosaic sites' blur variance offsets, px^2: var (N_BLUR,3) rows (Vxx, Vxy, Vyy) of V_c for the
-    sites (even row, even column), (even, odd), (odd, even), (odd, odd); the edges and frames they come
-    from, and the RMS residual of the fit, px^2."""
+    """The mosaic sites' blur variance offsets, px^2, what the edge fit uses: var_px2 (N_BLUR,3) rows (Vxx,
+    Vxy, Vyy) of V_c for the sites (even row, even column), (even, odd), (odd, even), (odd, odd); zero unless
+    the measurement, measured_px2, differs from zero significantly (chi2 over SIGNIFICANT_CHI2); the edges
+    and frames it comes from, and the RMS residual of its fit, px^2."""
 
     var_px2: np.ndarray
+    measured_px2: np.ndarray
     edges: int
     frames: int
     residual_px2: float
+    chi2: float
+    gain: float = 0.0         # ``_fit_gain`` of the measurement (0: not tried)
+
+    @property
+    def modelled(self) -> bool:
+        return bool(np.any(self.var_px2))
 
     def as_json(self) -> dict:
-        return {"var_px2": np.round(self.var_px2, 4).tolist(), "rows": "Vxx Vxy Vyy", "edges": self.edges,
+        return {"var_px2": np.round(self.var_px2, 4).tolist(), "measured_px2": np.round(self.measured_px2, 4).tolist(),
+                "rows": "Vxx Vxy Vyy", "modelled": self.modelled, "chi2": round(self.chi2, 1),
+                "homography_chi2_gain": round(self.gain, 3), "edges": self.edges,
                 "frames": self.frames, "residual_px2": round(self.residual_px2, 4)}
 
     def describe(self) -> str:
-        if self.edges == 0:
-            return f"pixel sites' blur: too few edges in the first {self.frames} frames to measure, taken as alike"
-        spread = float(np.ptp(self.var_px2[:, [0, 2]], axis=0).max())
+        if self.edges < MIN_EDGES:
+            return (f"pixel sites' blur: too few edges in the first {self.frames} frames to measure "
+                    f"({self.edges}), taken as alike")
+        spread = float(np.ptp(self.measured_px2[:, [0, 2]], axis=0).max())
+        how = (f"on {self.edges} edges of {self.frames} frames, chi2 {self.chi2:.0f} of 12 components, residual "
+               f"{self.residual_px2:.3f} px^2")
+        if self.chi2 <= SIGNIFICANT_CHI2 or spread < MIN_SPREAD_PX2:
+            return f"pixel sites' blur: alike within the measurement ({spread:.2f} px^2 apart, {how}), not modelled"
+        if not self.modelled:
+            return (f"pixel sites' blur: {spread:.2f} px^2 apart ({how}), not modelled: the markers' edges fit "
+                    f"no better with it")
         return (f"pixel sites' blur: up to {spread:.2f} px^2 apart across the 2 x 2 colour mosaic, modelled in "
-                f"the corner fit (measured on {self.edges} edges of {self.frames} frames, residual "
-                f"{self.residual_px2:.3f} px^2)")
+                f"the corner fit ({how}; the edges' residuals {100 * self.gain:.0f} % smaller)")
 
 
 def estimate(refiner, samples: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> SiteBlur:
     """V_c from (gray, ids, corners (n,4,2) px) of a video's frames: each marker refined with a free blur per
     site, each usable edge's site variances about their mean regressed on its normal's (nx^2, 2 nx ny, ny^2)."""
     m = refiner.dictionary.modules
-    rows, targets, frames = [], [], 0
-    for gray, ids, corners in samples:
-        if len(ids) == 0:
-            continue
-        r = refiner.measure(gray, ids, corners, free_blur=True)
-        frames += 1
+    samples = [s for s in samples if len(s[1])]
+    rows, targets, frames = [], [], len(samples)
+    for r in _measure_all(refiner, samples, np.zeros((0, 3))):
         for i in np.flatnonzero(r.ok):
             cu = undistort_pixels(refiner.camera, r.corners[i])
             for g in range(4 * (m - 1)):
@@ -85,11 +109,42 @@ def estimate(refiner, samples: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray
                 rows.append([n[0] ** 2, 2.0 * n[0] * n[1], n[1] ** 2])
                 targets.append(v - v.mean())
     if len(rows) < MIN_EDGES:
-        return SiteBlur(np.zeros((N_BLUR, 3)), 0, frames, 0.0)
+        return SiteBlur(np.zeros((N_BLUR, 3)), np.zeros((N_BLUR, 3)), len(rows), frames, 0.0, 0.0)
     X, Y = np.array(rows), np.array(targets)
-    sol = np.linalg.lstsq(X, Y, rcond=None)[0]          # (3, N_BLUR): one regression per site
-    resid = float(np.sqrt(np.mean((X @ sol - Y) ** 2)))
-    return SiteBlur(sol.T - sol.T.mean(axis=0), len(rows), frames, resid)
+    keep = np.ones(len(X), bool)
+    for _ in range(2):                      # then again without the edges far off the first fit
+        sol = np.linalg.lstsq(X[keep], Y[keep], rcond=None)[0]      # (3, N_BLUR): one regression per site
+        off = np.linalg.norm(X @ sol - Y, axis=1)
+        keep = off <= OUTLIER_FACTOR * np.median(off)
+    R = X[keep] @ sol - Y[keep]
+    s2 = np.sum(R ** 2, axis=0) / max(int(keep.sum()) - 3, 1)              # (N_BLUR,) per site
+    se = np.sqrt(np.outer(np.diag(np.linalg.inv(X[keep].T @ X[keep])), s2))   # (3, N_BLUR)
+    chi2 = float(np.sum((sol / se) ** 2))
+    V = sol.T - sol.T.mean(axis=0)
+    material = float(np.ptp(V[:, [0, 2]], axis=0).max()) >= MIN_SPREAD_PX2
+    gain = _fit_gain(refiner, samples, V) if chi2 > SIGNIFICANT_CHI2 and material else 0.0
+    return SiteBlur(V if gain > 0.0 else np.zeros_like(V), V, int(keep.sum()), frames,
+                    float(np.sqrt(np.mean(R ** 2))), chi2, gain)
+
+
+def _fit_gain(refiner, samples, V: np.ndarray) -> float:
+    """How much better the samples' edges fit with V modelled than with the sites alike: 1 - the ratio of
+    their sums of squared residuals, over the markers refined both ways (simulated webcam 0.25, phone 0.09,
+    filmic 0.009)."""
+    rs = [_measure_all(refiner, samples, var) for var in (V, np.zeros_like(V))]
+    both = [a.ok & b.ok for a, b in zip(*rs)]                  # the markers refined either way
+    rss = [sum(float(r.edge_rss[k].sum()) for r, k in zip(x, both)) for x in rs]
+    return 1.0 - rss[0] / rss[1] if rss[1] > 0 else 0.0
+
+
+def _measure_all(refiner, samples, site_var: np.ndarray) -> list:
+    """The refiner's ``measure`` of every sample (gray, ids, corners) with ``site_var``, on every core (the
+    compiled refinement releases the GIL): the measurement's frames are refined up to three times."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=max(1, min(len(samples), os.cpu_count() or 1, 8))) as pool:
+        return list(pool.map(lambda s: refiner.measure(*s, site_var=site_var), samples))
 
 
 def primed(refiner, frames: Iterable[tuple[int, np.ndarray]],
