@@ -11,6 +11,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from mapper.camera.projection import pixels_to_normalized, project, undistort_normalized
+from mapper.detection.edgefit_kernel import MIN_SITE_VAR
 from ramdesign.transforms import R_from_r, nearest_rotation, skew
 
 INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
@@ -73,8 +74,8 @@ def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var):
             sig2 = np.exp(2 * np.clip(q[4], -6, 3))
             V = blur_var[cs]
             var = sig2 + c * c * V[:, 0] + 2 * c * s * V[:, 1] + s * s * V[:, 2]
-            w4 = np.where(var < 0.25 * sig2, 1.0, sig2 / var)
-            var = np.maximum(var, 0.25 * sig2)
+            w4 = np.where(var < MIN_SITE_VAR * sig2, 1.0, sig2 / var)
+            var = np.maximum(var, MIN_SITE_VAR * sig2)
             sig = np.sqrt(var)
         else:
             sig, w4 = np.exp(np.clip(q[4 + cs], -6, 3)), np.ones(len(xs))

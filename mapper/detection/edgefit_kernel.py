@@ -26,7 +26,8 @@ from mapper.small_linalg import inv
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 INV_SQRT2 = 1.0 / math.sqrt(2.0)
 NP = 4 + N_BLUR         # parameters of an edge: theta, rho, a, b, log sigma of each blur class
-MIN_SITE_VAR = 0.25     # a tied site's blur variance is at least this share of its edge's sigma^2
+MIN_SITE_VAR = 0.05     # a tied site's blur variance is at least this share of its edge's sigma^2 (a webcam's
+                        # green sites need 0.2: at 0.25 its worst station moved 0.19 -> 0.22 mm)
 BLUR_RIDGE = 0.01       # x b^2: the ridge on each blur's normal equation (a pixel gives at most 0.06 b^2)
 
 
@@ -66,7 +67,7 @@ def normal_equations(x, y, v, st, ct, q, A, g, blur_var):
             w4 = sig2 / var                                         # d sigma_c / d log sigma = sigma^2 / sigma_c
             if var < MIN_SITE_VAR * sig2:
                 # a sharp (or sharpened) edge cannot lose more than this to a site's offset: near zero the
-                # step turns hard and the fit jumps between pixels (a real webcam's edges at 0.2 px)
+                # step turns hard and the fit jumps between pixels
                 var, w4 = MIN_SITE_VAR * sig2, 1.0
             sig, col = math.sqrt(var), 4
         else:
