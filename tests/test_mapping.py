@@ -459,3 +459,17 @@ def test_the_initial_map_of_a_long_video_keeps_every_marker_pair(rng):
     assert 500 <= len(kept) < 3000 and pairs(kept) == pairs(frames)
     assert [f[0] for f in kept] == sorted(f[0] for f in kept)
     assert initial_frames(frames[:400], most=500) == frames[:400]
+
+
+def test_observation_weights_of_no_observations():
+    """A held-out frame whose markers are all unrefined (OpenCV's corners alone, as the baselines map) has
+    no weights to give, and no warning to print."""
+    import warnings
+
+    from mapper.solve.mapping import observation_weights
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert observation_weights(np.zeros(0)).shape == (0,)
+        # 1 at the median of the refined ones (0.03 px); a detector corner (0.3 px) a hundredth of that
+        np.testing.assert_allclose(observation_weights(np.array([0.02, 0.04, 0.3])), [2.25, 0.5625, 0.01])

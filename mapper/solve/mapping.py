@@ -263,6 +263,8 @@ def observation_weights(sigma_px: np.ndarray) -> np.ndarray:
     """(O,) relative weights 1/sigma^2 of observations with corner standard deviations ``sigma_px``, 1 at
     the median of the refined ones; floors keep a marker with an optimistic sigma from ruling the map."""
     s = np.maximum(np.where(np.isfinite(sigma_px), sigma_px, DETECTOR_SIGMA_PX), 0.01)
+    if s.size == 0:                  # a held-out frame with no refined marker (OpenCV's corners alone)
+        return s
     refined = s < DETECTOR_SIGMA_PX
     ref = float(np.median(s[refined])) if refined.any() else float(np.median(s))
     return (ref / s) ** 2
