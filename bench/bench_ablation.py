@@ -11,8 +11,8 @@ image (R + 2G + B) / 4 from the colour frame instead of the JPEG luma (a test of
 comes from the luma's unequal red and blue weights). The pixel sites' blur is measured from each variant's
 first frames, as the commands do; ``--no-site-blur`` leaves it out.
 
-    python bench/bench_ablation.py [--frames 40] [--no-noise] [--grey luma|rgb] [--profile webcam|phone|filmic]
-        [--no-site-blur] [--json out.json]
+    python bench/bench_ablation.py [--frames 40] [--no-noise] [--grey luma|rgb]
+        [--profile webcam|phone|filmic] [--no-site-blur] [--json out.json]
 """
 
 from __future__ import annotations

@@ -77,7 +77,8 @@ def study(name: str, spec: dict) -> dict:
     fx = cam.K[0, 0]
     obj = np.asarray(board.cv_board().getChessboardCorners(), float)[:, :2]
     marker_obj = {i: c[:, :2] for i, c in board.markers()}
-    refiners = {"ours": EdgeRefiner.for_camera(cam, d), "ours, pixel sites alike": EdgeRefiner.for_camera(cam, d),
+    refiners = {"ours": EdgeRefiner.for_camera(cam, d),
+                "ours, pixel sites alike": EdgeRefiner.for_camera(cam, d),
                 "ours, outer edges only": EdgeRefiner.for_camera(cam, d, tone_invariant=False)}
     by_view = {v.frame: v for v in views}
     rows = {m: [] for m in METHODS}

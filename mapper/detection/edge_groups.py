@@ -190,9 +190,10 @@ def blur_class(r, c):
 def scan_box(rx, ry, gray, fx, Hinv, box, poly, wide, strides, m, mod_px, X, Y, V, Q):
     """The pixels of a marker's box whose marker coordinates (through Hinv) fall where ``wide`` (the marker's
     group table with widened windows, so that later passes' small moves stay inside it) holds a group,
-    every strides[g]-th along group g's edge (big edges need not all their pixels): X, Y (undistorted px)
-    V (grey level) and Q (its blur class: ``blur_class`` of its row and column). Only the columns of each row inside ``poly`` (P,2) px are looked at: the image of
-    the table's square, half the box of a turned marker. Returns the count written."""
+    every strides[g]-th along group g's edge (big edges need not all their pixels): X, Y (undistorted px),
+    V (grey level) and Q (its blur class: ``blur_class`` of its row and column). Only the columns of each
+    row inside ``poly`` (P,2) px are looked at: the image of the table's square, half the box of a turned
+    marker. Returns the count written."""
     p = 0
     for r in range(box[2], box[3]):
         c_lo, c_hi = row_span(poly, float(r), box[0], box[1])

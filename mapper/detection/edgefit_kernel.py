@@ -3,9 +3,9 @@ the intensity levels it starts from, and the precision of each fitted line.
 
 Edge model: parameters (theta, rho, a, b, log sigma, three more log sigmas), intensity a + b Phi((cos theta x
 + sin theta y - rho) / sigma_c) in undistorted pixel coordinates, the normal (cos theta, sin theta) pointing
-to the white side, sigma_c the blur of the pixel's site c in a 2 x 2 colour mosaic (``edge_groups.blur_class``):
-tied to the camera's site variances as sigma_c^2 = sigma^2 + n' V_c n (``site_blur``, V_c = 0 for a camera
-not measured), or free, one log sigma per site, for measuring V_c.
+to the white side, sigma_c the blur of the pixel's site c in a 2 x 2 colour mosaic
+(``edge_groups.blur_class``): tied to the camera's site variances as sigma_c^2 = sigma^2 + n' V_c n
+(``site_blur``; V_c = 0 for a camera not measured), or free, one log sigma per site, for measuring V_c.
 Why compiled: a frame holds a dozen markers of ten to twenty edges, fitted by a handful of iterations over a
 few hundred pixels each; in numpy each step is dozens of small array operations whose overhead, not
 arithmetic, sets the time. ``tests/oracles.py`` holds the numpy version these are tested against.
@@ -64,7 +64,7 @@ def normal_equations(x, y, v, st, ct, q, A, g, blur_var):
     for k in range(N_BLUR):
         if tied:
             var = sig2 + c * c * blur_var[k, 0] + 2.0 * c * s * blur_var[k, 1] + s * s * blur_var[k, 2]
-            w4 = sig2 / var                                         # d sigma_c / d log sigma = sigma^2 / sigma_c
+            w4 = sig2 / var                         # d sigma_c / d log sigma = sigma^2 / sigma_c
             if var < MIN_SITE_VAR * sig2:
                 # a sharp (or sharpened) edge cannot lose more than this to a site's offset: near zero the
                 # step turns hard and the fit jumps between pixels

@@ -142,8 +142,8 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
     seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in ``refine_marker``;
     priors (n,G,NP-2) each marker's edge levels and log blurs to start from (NaN: none; a tracked marker's
     from the frame before), and its result; site_pixels (n,G,N_BLUR) and edge_rss (n,G) out: each edge's
-    pixels of each blur class and its fit's sum of squared residuals in the last pass. Returns (bias (n,4) px, chi2 (n,), corner covariance (n,4,2,2) undistorted px^2,
-    passes (n,) int)."""
+    pixels of each blur class and its fit's sum of squared residuals in the last pass. Returns (bias (n,4)
+    px, chi2 (n,), corner covariance (n,4,2,2) undistorted px^2, passes (n,) int)."""
     tables, wides, wide_areas = bank
     n = Hs.shape[0]
     m = int(round(tables.shape[1] * TABLE_STEP)) - 2

@@ -37,7 +37,7 @@ import numpy as np
 from mapper.camera.rays import undistort_pixels
 from mapper.detection.edge_groups import N_BLUR
 
-SAMPLE_FRAMES = 6         # a video's first frames, fitted freely for the estimate (about 60 usable edges each)
+SAMPLE_FRAMES = 6         # a video's first frames, fitted freely for the estimate (20-60 usable edges each)
 MIN_SITE_PIXELS = 12      # an edge takes part when every site has this many pixels in its fit
 MIN_EDGES = 40            # fewer usable edges than this: no estimate (every site blurs alike)
 MAX_LOG_BLUR_DEV = 1.0    # a site's log blur this far from its edge's mean is a failed fit, left out
@@ -66,7 +66,8 @@ class SiteBlur:
         return bool(np.any(self.var_px2))
 
     def as_json(self) -> dict:
-        return {"var_px2": np.round(self.var_px2, 4).tolist(), "measured_px2": np.round(self.measured_px2, 4).tolist(),
+        return {"var_px2": np.round(self.var_px2, 4).tolist(),
+                "measured_px2": np.round(self.measured_px2, 4).tolist(),
                 "rows": "Vxx Vxy Vyy", "modelled": self.modelled, "chi2": round(self.chi2, 1),
                 "homography_chi2_gain": round(self.gain, 3), "edges": self.edges,
                 "frames": self.frames, "residual_px2": round(self.residual_px2, 4)}
@@ -79,7 +80,8 @@ class SiteBlur:
         how = (f"on {self.edges} edges of {self.frames} frames, chi2 {self.chi2:.0f} of 12 components, residual "
                f"{self.residual_px2:.3f} px^2")
         if self.chi2 <= SIGNIFICANT_CHI2 or spread < MIN_SPREAD_PX2:
-            return f"pixel sites' blur: alike within the measurement ({spread:.2f} px^2 apart, {how}), not modelled"
+            return (f"pixel sites' blur: alike within the measurement ({spread:.2f} px^2 apart, {how}), "
+                    f"not modelled")
         if not self.modelled:
             return (f"pixel sites' blur: {spread:.2f} px^2 apart ({how}), not modelled: the markers' edges fit "
                     f"no better with it")
@@ -88,8 +90,9 @@ class SiteBlur:
 
 
 def estimate(refiner, samples: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> SiteBlur:
-    """V_c from (gray, ids, corners (n,4,2) px) of a video's frames: each marker refined with a free blur per
-    site, each usable edge's site variances about their mean regressed on its normal's (nx^2, 2 nx ny, ny^2)."""
+    """V_c from (gray, ids, corners (n,4,2) px) of a video's frames: each marker refined with a free blur
+    per site, each usable edge's site variances about their mean regressed on its normal's (nx^2, 2 nx ny,
+    ny^2)."""
     m = refiner.dictionary.modules
     samples = [s for s in samples if len(s[1])]
     rows, targets, frames = [], [], len(samples)
