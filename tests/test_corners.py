@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from mapper.camera import thesis_webcam
+from mapper.detection import site_blur as sb
 from mapper.detection.corners import EdgeRefiner
-from mapper.detection.detect import make_detector
+from mapper.detection.detect import detect_one, make_detector
 from mapper.sim.camera_processing import PROFILES, CameraProcessing, ToneCurve
 from mapper.sim.simulate import SimConfig, Simulator
 from mapper.sim.target import TargetModel
@@ -34,13 +35,9 @@ def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames:
     ref = EdgeRefiner.for_camera(cam, cfg.dict_info, sim.rays, tone_invariant=tone_invariant)
     det = make_detector(cfg.dict_info)
     if site_blur is not None:
-        from mapper.detection import site_blur as sb
-
         def found(img):
-            c, ids, _ = det.detectMarkers(img)
-            if ids is None:
-                return np.zeros(0, int), np.zeros((0, 4, 2))
-            return ids.ravel(), np.array(c, float).reshape(-1, 4, 2)
+            fd = detect_one(0, img, det, None, None)
+            return fd.ids, fd.corners
 
         sb.primed(ref, ((k, sim.frame(k)[0]) for k in range(sb.SAMPLE_FRAMES)), found)
         site_blur.append(ref.site_blur)
@@ -99,7 +96,7 @@ def test_pixel_site_blur_is_measured_and_taken_off_the_corners():
     measured = []
     rms1, ppm1, _, _ = _score(BAYER_BILINEAR, frames=8, site_blur=measured)
     est = measured[0]
-    spread = np.ptp(est.var_px2[:, [0, 2]], axis=0).max()
+    spread = sb.spread_px2(est.var_px2)
     assert est.edges >= 100 and spread > 0.3, (est.edges, est.var_px2)
     assert rms1 < 0.8 * rms0 and abs(ppm1) < 100, (rms0, rms1, ppm1)
     lin0, _, _, _ = _score(PROFILES["linear"], frames=8)

@@ -270,7 +270,6 @@ class EdgeRefiner:
             return np.zeros((edge_groups.N_BLUR, 3))
         return np.ascontiguousarray(self.site_blur.var_px2, float)
 
-
     def outlines(self, Hs: np.ndarray, fx: float, m: int) -> np.ndarray:
         """(n,16,2) px: the outline of each marker's group table ([-1, m+1]^2 in modules, four points a side
         so that lens distortion bends it little between them) in the image, where its candidates can be."""

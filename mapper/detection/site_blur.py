@@ -50,8 +50,8 @@ MIN_SPREAD_PX2 = 0.1      # sites whose blurs differ by less are modelled alike 
 class SiteBlur:
     """The mosaic sites' blur variance offsets, px^2, what the edge fit uses: var_px2 (N_BLUR,3) rows (Vxx,
     Vxy, Vyy) of V_c for the sites (even row, even column), (even, odd), (odd, even), (odd, odd); zero unless
-    the measurement, measured_px2, differs from zero significantly (chi2 over SIGNIFICANT_CHI2); the edges
-    and frames it comes from, and the RMS residual of its fit, px^2."""
+    the evidence for the measurement, measured_px2, holds (``estimate``); the edges and frames it comes
+    from, the RMS residual of its fit, px^2, its chi2 against zero and its fit gain."""
 
     var_px2: np.ndarray
     measured_px2: np.ndarray
@@ -65,18 +65,22 @@ class SiteBlur:
     def modelled(self) -> bool:
         return bool(np.any(self.var_px2))
 
+    @property
+    def spread_px2(self) -> float:
+        return spread_px2(self.measured_px2)
+
     def as_json(self) -> dict:
         return {"var_px2": np.round(self.var_px2, 4).tolist(),
                 "measured_px2": np.round(self.measured_px2, 4).tolist(),
                 "rows": "Vxx Vxy Vyy", "modelled": self.modelled, "chi2": round(self.chi2, 1),
-                "homography_chi2_gain": round(self.gain, 3), "edges": self.edges,
+                "edge_residual_gain": round(self.gain, 3), "edges": self.edges,
                 "frames": self.frames, "residual_px2": round(self.residual_px2, 4)}
 
     def describe(self) -> str:
         if self.edges < MIN_EDGES:
             return (f"pixel sites' blur: too few edges in the first {self.frames} frames to measure "
                     f"({self.edges}), taken as alike")
-        spread = float(np.ptp(self.measured_px2[:, [0, 2]], axis=0).max())
+        spread = self.spread_px2
         how = (f"on {self.edges} edges of {self.frames} frames, chi2 {self.chi2:.0f} of 12 components, residual "
                f"{self.residual_px2:.3f} px^2")
         if self.chi2 <= SIGNIFICANT_CHI2 or spread < MIN_SPREAD_PX2:
@@ -87,6 +91,12 @@ class SiteBlur:
                     f"no better with it")
         return (f"pixel sites' blur: up to {spread:.2f} px^2 apart across the 2 x 2 colour mosaic, modelled in "
                 f"the corner fit ({how}; the edges' residuals {100 * self.gain:.0f} % smaller)")
+
+
+def spread_px2(V: np.ndarray) -> float:
+    """How far apart the sites' blur variances V (N_BLUR,3) are, px^2: the largest range over the sites of
+    Vxx or of Vyy."""
+    return float(np.ptp(V[:, [0, 2]], axis=0).max())
 
 
 def estimate(refiner, samples: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> SiteBlur:
@@ -124,7 +134,7 @@ def estimate(refiner, samples: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray
     se = np.sqrt(np.outer(np.diag(np.linalg.inv(X[keep].T @ X[keep])), s2))   # (3, N_BLUR)
     chi2 = float(np.sum((sol / se) ** 2))
     V = sol.T - sol.T.mean(axis=0)
-    material = float(np.ptp(V[:, [0, 2]], axis=0).max()) >= MIN_SPREAD_PX2
+    material = spread_px2(V) >= MIN_SPREAD_PX2
     gain = _fit_gain(refiner, samples, V) if chi2 > SIGNIFICANT_CHI2 and material else 0.0
     return SiteBlur(V if gain > 0.0 else np.zeros_like(V), V, int(keep.sum()), frames,
                     float(np.sqrt(np.mean(R ** 2))), chi2, gain)
