@@ -64,6 +64,13 @@ def contact_sheet(video: Path, n: int = 6, width_px: int = 1280) -> np.ndarray:
     return np.vstack([np.hstack(tiles[i:i + 3]) for i in range(0, len(tiles), 3)])
 
 
+def as_built(model: TargetModel, cfg: SimConfig) -> TargetModel:
+    """The target as ``cfg`` has it built: stickers offset and turned from ``model``'s by its seed."""
+    target_seed = cfg.seed if cfg.target_seed is None else cfg.target_seed
+    rng = np.random.default_rng(np.random.SeedSequence(target_seed).spawn(4)[3])
+    return model.as_built(rng, offset_rms_mm=cfg.as_built_mm, turn_rms_deg=cfg.as_built_deg, scale=cfg.print_scale)
+
+
 def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Path, *, force: bool = False,
                  quiet: bool = False) -> dict:
     """Validate everything, then render into a staging folder that replaces ``out`` when complete."""
@@ -73,9 +80,7 @@ def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Pa
     model = TargetModel.from_design(Path(design))
     camera = Camera.load(camera_path) if camera_path is not None else thesis_webcam()
     check_output_dir(Path(out), force=force)
-    target_seed = cfg.seed if cfg.target_seed is None else cfg.target_seed
-    rng = np.random.default_rng(np.random.SeedSequence(target_seed).spawn(4)[3])
-    built = model.as_built(rng, offset_rms_mm=cfg.as_built_mm, turn_rms_deg=cfg.as_built_deg, scale=cfg.print_scale)
+    built = as_built(model, cfg)
     sim = Simulator(built, camera, cfg)       # raises UserError for a camera inside the body
     with staged_dir(Path(out)) as tmp:
         frames = write_video(tmp / "video.avi", sim, quiet=quiet)
