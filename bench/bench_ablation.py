@@ -7,7 +7,8 @@ station (its bias: what a static robot pose keeps, and what sets the worst stati
 to a pose: the frames tracked as ``ram estimate`` tracks them (``Tracker``, the true map, the site blur
 measured first), scored as ``bench_estimate.py`` scores them (the worst station barycentre, the median
 frame). ``--scene stations`` renders the stations of ``bench_estimate.py`` instead (its as-built target,
-seed 0, 150 frames) with each step alone; the default scene is the exact design at seed 3. ``--no-noise``
+seed 0, 150 frames) with each step alone; the default scene is the exact design at seed 3. ``--tone-curve``
+tracks as ``ram estimate --tone-curve`` does (the corner scores stay those of the plain refiner). ``--no-noise``
 renders without sensor noise, so that what is left is the processing itself. Steps: the tone curve with its black
 pedestal, Bayer mosaic with bilinear or OpenCV's edge-aware demosaicing, the unsharp mask, JPEG quality 80,
 and all of them (the webcam profile; ``--profile`` takes another's steps apart); ``--grey rgb`` makes the grey
@@ -16,7 +17,7 @@ comes from the luma's unequal red and blue weights). The pixel sites' blur is me
 first frames, as the commands do; ``--no-site-blur`` leaves it out.
 
     python bench/bench_ablation.py [--frames 150] [--scene ablation|stations] [--no-noise] [--grey luma|rgb]
-        [--profile webcam|phone|filmic] [--no-site-blur] [--json out.json]
+        [--profile webcam|phone|filmic] [--no-site-blur] [--tone-curve] [--json out.json]
 """
 
 from __future__ import annotations
@@ -69,6 +70,8 @@ def main() -> None:
     ap.add_argument("--profile", choices=("webcam", "phone", "filmic"), default="webcam",
                     help="the camera profile whose steps are taken apart")
     ap.add_argument("--no-site-blur", action="store_true", help="every pixel site blurs alike (as before)")
+    ap.add_argument("--tone-curve", action="store_true",
+                    help="track as ram estimate --tone-curve does: the tone curve measured and undone")
     ap.add_argument("--json")
     args = ap.parse_args()
 
@@ -101,7 +104,7 @@ def main() -> None:
     ref = EdgeRefiner.for_camera(cam, cfg.dict_info)
     det = make_detector(cfg.dict_info)
     out = {"frames": args.frames, "scene": args.scene, "noise": not args.no_noise, "grey": args.grey, "profile": args.profile,
-           "site_blur": not args.no_site_blur, "steps": {}}
+           "site_blur": not args.no_site_blur, "tone_curve": args.tone_curve, "steps": {}}
     for name, (proc, quality) in variants(args.profile).items():
         sim.processing, sim._wb_gains = proc, np.ones(3)         # exact white balance: the step alone
         errs: dict[tuple[int, int], list] = {}
@@ -134,7 +137,7 @@ def main() -> None:
         rms = lambda x: float(np.sqrt(np.mean(x ** 2))) if len(x) else float("nan")   # noqa: E731
         out["steps"][name] = {"markers": len(bias), "bias_rms_px": rms(bias),
                               "bias_rms_px_modules_4px_up": rms(bias[big]), "noise_rms_px": rms(scatter)}
-        tr = Tracker(true_map, cam)
+        tr = Tracker(true_map, cam, tone_curve=args.tone_curve)
         if args.no_site_blur:                                    # set, so that primed() does not measure it
             tr.refiner.site_blur = site_blur.SiteBlur(np.zeros((4, 3)), np.zeros((4, 3)), 0, 0, 0.0, 0.0)
         poses = [tr.track(k, g).pose for k, g in tr.primed(enumerate(greys))]

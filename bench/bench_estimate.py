@@ -1,5 +1,6 @@
 """Tracking benchmark: ``ram estimate`` against a plain OpenCV pipeline at five static stations, for every
-camera profile of ``common.CAMERA_RUNS``.
+camera profile of ``common.CAMERA_RUNS``, and ours with ``--tone-curve`` (the camera's tone curve measured
+and undone) beside it.
 
 The as-built default target at five stations 1.15-1.91 m from the thesis's webcam, 30 frames each with
 fresh noise (like the thesis's P1-P5), through each camera's processing. Scored on the target's centroid
@@ -45,12 +46,12 @@ def frames_of(video: Path):
         yield cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
 
 
-def ours(video, mm, cam, predict=True):
+def ours(video, mm, cam, predict=True, tone_curve=False):
     from estimator.tracker import Tracker
 
     tr = Tracker(mm, cam)
     tr.track(0, next(frames_of(video)))            # loads the compiled kernels: a one-off, not a frame's cost
-    tr = Tracker(mm, cam, predict=predict)
+    tr = Tracker(mm, cam, predict=predict, tone_curve=tone_curve)
     out, times, sig = [], [], []
     for k, g in tr.primed(enumerate(frames_of(video))):    # as ram estimate: the site blur first
         t = time.perf_counter()
@@ -182,6 +183,8 @@ def track(run: str, detect_every_frame: bool) -> dict:
         p_ours, t_ours, sig = ours(sim / "video.avi", mm, cam)
         res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, sig, t_ours)}
         res[name]["ours"]["mean_ms_per_frame"] = float(np.mean(t_ours) * 1000)
+        p_tc, t_tc, sig_tc = ours(sim / "video.avi", mm, cam, tone_curve=True)       # ram estimate --tone-curve
+        res[name]["ours_tone_curve"] = score(p_tc, truth["frames"], mm, true_corners, sig_tc, t_tc)
         if detect_every_frame:
             p_det, t_det, sig_det = ours(sim / "video.avi", mm, cam, predict=False)
             res[name]["ours_detecting_every_frame"] = score(p_det, truth["frames"], mm, true_corners, sig_det, t_det)

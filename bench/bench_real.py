@@ -37,9 +37,9 @@ SETS = {
     "OpenCV tutorial photos": dict(path=DATA / "opencv_aruco_calibration", board=(5, 7, 40.0, 20.0, "DICT_6X6_250"),
                                    invert=False, flip=False),
 }
-METHODS = ("ours", "ours, pixel sites alike", "ours, outer edges only", "OpenCV SUBPIX", "OpenCV APRILTAG",
-           "OpenCV CONTOUR")
-OURS = 3                  # the first three methods are our refiner's
+METHODS = ("ours", "ours, tone curve undone", "ours, pixel sites alike", "ours, outer edges only", "OpenCV SUBPIX",
+           "OpenCV APRILTAG", "OpenCV CONTOUR")
+OURS = 4                  # the first four methods are our refiner's
 
 
 def _perimeter(c: np.ndarray) -> float:
@@ -77,7 +77,7 @@ def study(name: str, spec: dict) -> dict:
     fx = cam.K[0, 0]
     obj = np.asarray(board.cv_board().getChessboardCorners(), float)[:, :2]
     marker_obj = {i: c[:, :2] for i, c in board.markers()}
-    refiners = {"ours": EdgeRefiner.for_camera(cam, d),
+    refiners = {"ours": EdgeRefiner.for_camera(cam, d), "ours, tone curve undone": EdgeRefiner.for_camera(cam, d),
                 "ours, pixel sites alike": EdgeRefiner.for_camera(cam, d),
                 "ours, outer edges only": EdgeRefiner.for_camera(cam, d, tone_invariant=False)}
     by_view = {v.frame: v for v in views}
@@ -100,6 +100,7 @@ def study(name: str, spec: dict) -> dict:
 
     # the pixel sites' blur measured from the first frames, as the commands do
     site_blur.primed(refiners["ours"], frames(), subpix)
+    site_blur.primed(refiners["ours, tone curve undone"], frames(), subpix, tone=True)   # ram estimate --tone-curve
     for k, gray in frames():
         v = by_view[k]
         Hb, _ = cv2.findHomography(obj[v.ids], undistort_pixels(cam, v.corners) * fx)
@@ -123,7 +124,8 @@ def study(name: str, spec: dict) -> dict:
                 side = _perimeter(pred) / 4.0
                 rows[m].append((_perimeter(c) / _perimeter(pred) - 1.0, side,
                                 float(np.sqrt(np.mean(np.sum((c - pred) ** 2, axis=1))))))
-    out = {"frames": len(by_view), "camera_fx": float(fx), "site_blur": refiners["ours"].site_blur.as_json()}
+    out = {"frames": len(by_view), "camera_fx": float(fx), "site_blur": refiners["ours"].site_blur.as_json(),
+           "tone_curve": refiners["ours, tone curve undone"].tone.as_json()}
     for m, rr in rows.items():
         if len(rr) < 5:
             out[m] = {"markers": len(rr)}

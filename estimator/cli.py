@@ -28,6 +28,10 @@ def register(sub) -> None:
     p.add_argument("--handeye", type=Path, help="handeye.yml from ram handeye: adds the TCP pose in the base frame")
     p.add_argument("--tcp-offset", type=_xyz, help="TCP in the flange frame, x,y,z meters (default 0,0,0)")
     p.add_argument("--no-refine", action="store_true", help="OpenCV's corners instead of the edge-fit refinement")
+    p.add_argument("--tone-curve", action="store_true",
+                   help="measure the camera's tone curve from the first frames and undo it before the corner fit "
+                        "(experimental: halves the worst static-station error of gamma-encoded webcams, but "
+                        "made two simulated cameras with strong JPEG compression worse; docs/benchmarks.md)")
     p.add_argument("--max-frames", type=int, help="stop after this many frames (a live camera's recording; "
                                                   "default: every frame)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
@@ -115,7 +119,8 @@ def run_estimate(args) -> int:
     from .estimate_cmd import run_estimate as work
 
     work(args.input, args.map, args.camera, args.out, force=args.force, quiet=args.quiet, handeye=args.handeye,
-         tcp_offset_m=args.tcp_offset, refine=not args.no_refine, max_frames=args.max_frames)
+         tcp_offset_m=args.tcp_offset, refine=not args.no_refine, max_frames=args.max_frames,
+         tone_curve=args.tone_curve)
     return 0
 
 

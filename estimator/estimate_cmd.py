@@ -21,7 +21,7 @@ from estimator import poses_csv
 
 def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *, force: bool = False,
                  quiet: bool = False, handeye: Path | None = None, tcp_offset_m=None, refine: bool = True,
-                 max_frames: int | None = None) -> dict:
+                 max_frames: int | None = None, tone_curve: bool = False) -> dict:
     from ramdesign.progress import bar as progress_bar
 
     if max_frames is not None and max_frames < 1:
@@ -50,7 +50,7 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     frames = iter(source)    # a file's frames start decoding now, while the compiled kernels load
     from estimator.tracker import Tracker
 
-    tracker = Tracker(mm, camera, refine=refine)
+    tracker = Tracker(mm, camera, refine=refine, tone_curve=tone_curve)
     frames = tracker.primed(frames)
     stats: dict[int, list[float]] = {m: [] for m in mm.ids}
     n_pose = 0
@@ -91,6 +91,9 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
                "markers": {str(m): {"frames": len(v), "median_rms_px": float(np.median(v)) if v else None,
                                     "p95_rms_px": float(np.percentile(v, 95)) if v else None}
                            for m, v in stats.items()}}
+    if tracker.refiner is not None and tracker.refiner.tone is not None:
+        summary["tone_curve"] = tracker.refiner.tone.as_json()
+        summary["pixel_site_blur"] = tracker.refiner.site_blur.as_json()
     if not to_stdout:
         side = Path(out).with_suffix(".json")
         with staged_files([Path(out), side]) as (t_csv, t_json):

@@ -42,7 +42,7 @@ class Tracker:
     """
 
     def __init__(self, mm: MarkerMap, camera: Camera, *, refine: bool = True, roi_margin: float = 0.15,
-                 predict: bool = True):
+                 predict: bool = True, tone_curve: bool = False):
         self.map = mm
         self.camera = camera
         self.dict = resolve_dictionary(mm.dictionary)
@@ -53,17 +53,19 @@ class Tracker:
         self.history: list[tuple[int, np.ndarray]] = []
         self.all_corners = mm.all_corners_m()
         self.predict = predict and refine
+        self.tone_curve = tone_curve      # measure the camera's tone curve and undo it (``tone_curve``)
         self._misses = 0                  # predictions that failed in a row
         self._last_rms_px = 0.0
         self.grid = MarkerGrid.of(mm, self.refiner.cells) if self.refiner is not None else None
         self._row = {int(i): r for r, i in enumerate(self.grid.ids)} if self.grid is not None else {}
 
     def primed(self, frames):
-        """``frames`` (k, grey) unchanged, once the refiner has measured the camera's pixel-site blur from
-        the first of them (``site_blur.primed``; nothing to do without refinement)."""
+        """``frames`` (k, grey) unchanged, once the refiner has measured the camera's pixel-site blur (and
+        with ``tone_curve`` first its tone curve) from the first of them (``site_blur.primed``; nothing to do
+        without refinement)."""
         if self.refiner is None:
             return iter(frames)
-        return site_blur.primed(self.refiner, frames, self.detect)
+        return site_blur.primed(self.refiner, frames, self.detect, tone=self.tone_curve)
 
     def _roi(self):
         if self.prev is None:

@@ -72,6 +72,25 @@ def test_poses_csv_columns_and_accuracy(stations):
     assert side["frames_tracked_by_prediction"] >= len(rows) - 2 * 3, side["frames_tracked_by_prediction"]
 
 
+def test_tone_curve_option_measures_the_curve(stations, tmp_path):
+    """``--tone-curve``: the simulated webcam's curve is measured from the first frames, undone (its gamma
+    puts mid-grey near a quarter of the way in linear light) and reported; poses as exact as without."""
+    sim = stations / "sim"
+    out = tmp_path / "poses.csv"
+    res = subprocess.run([*RAM, "estimate", str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera",
+                          str(sim / "camera.yml"), "--out", str(out), "--quiet", "--tone-curve"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    tone = json.loads(out.with_suffix(".json").read_text())["tone_curve"]
+    assert tone["modelled"] and 0.15 < tone["mid_grey_linear"] < 0.35, tone
+    assert tone["bias_through_px"] < 0.5 * tone["bias_px"], tone
+    truth = json.loads((sim / "truth.json").read_text())["frames"]
+    err = [np.linalg.norm([float(r["tx_m"]), float(r["ty_m"]), float(r["tz_m"])] - np.array(f["T_cam_ram"])[:3, 3])
+           for r, f in zip(_rows(out), truth)]
+    assert np.median(err) * 1000 < 0.3, np.median(err)
+    assert "tone_curve" not in json.loads((stations / "poses.json").read_text())      # off by default
+
+
 def test_check_reports_stations_against_truth(stations, tmp_path):
     res = subprocess.run([*RAM, "check", str(stations / "poses.csv"), "--truth", str(stations / "sim" / "truth.json"),
                           "--report", str(tmp_path / "rep")], capture_output=True, text=True, timeout=120)

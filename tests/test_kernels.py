@@ -12,6 +12,8 @@ from mapper.sim.target import TargetModel
 from ramdesign.config import DesignConfig
 from ramdesign.transforms import R_from_r
 
+NO_LUT = np.zeros(0)          # grey levels as they are
+
 
 @pytest.fixture(scope="module")
 def frame():
@@ -57,15 +59,21 @@ def test_pixel_selection_matches_the_oracle(frame):
         X, Y, V, Q = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
         wide = ref.group_table(mid, wide=True)
         poly = ref.outlines(H[None], fx, 8)[0]
-        n = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, poly, wide, np.ones(28, np.int64), 8,
-                                 10.0, X, Y, V, Q)
+        n = edge_groups.scan_box(rays.x, rays.y, img, NO_LUT, fx, np.linalg.inv(H), box, poly, wide,
+                                 np.ones(28, np.int64), 8, 10.0, X, Y, V, Q)
         # the outline only saves work: the whole box gives the same candidates
         whole = np.array([[box[0] - 1, box[2] - 1], [box[1] + 1, box[2] - 1], [box[1] + 1, box[3] + 1],
                           [box[0] - 1, box[3] + 1]], float)
         X2, Y2, V2, Q2 = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
-        n2 = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, whole, wide, np.ones(28, np.int64), 8,
-                                  10.0, X2, Y2, V2, Q2)
+        n2 = edge_groups.scan_box(rays.x, rays.y, img, NO_LUT, fx, np.linalg.inv(H), box, whole, wide,
+                                  np.ones(28, np.int64), 8, 10.0, X2, Y2, V2, Q2)
         assert n2 == n and np.array_equal(X2[:n], X[:n]) and np.array_equal(V2[:n], V[:n])
+        # a tone curve's inverse is looked up per pixel: the same candidates, their levels through it
+        lut = np.sqrt(np.arange(256.0)) * 16.0
+        X3, Y3, V3, Q3 = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
+        n3 = edge_groups.scan_box(rays.x, rays.y, img, lut, fx, np.linalg.inv(H), box, poly, wide,
+                                  np.ones(28, np.int64), 8, 10.0, X3, Y3, V3, Q3)
+        assert n3 == n and np.array_equal(X3[:n], X[:n]) and np.allclose(V3[:n], lut[V[:n].astype(int)])
         Gr, B = np.empty(n, np.int64), np.empty(n)
         edge_groups.classify_points(X, Y, n, np.linalg.inv(H), ref.group_table(mid), 8, Gr, B)
         want = oracles.select(rays.x, rays.y, img, fx, H, box, ref.depths(mid), 8, corners.END_MODULES,

@@ -46,6 +46,7 @@ from mapper.detection import edge_groups, edgefit_kernel, refine_kernel
 
 if TYPE_CHECKING:
     from mapper.detection.site_blur import SiteBlur
+    from mapper.detection.tone_curve import ToneCurveFit
 
 MIN_MODULE_PX = 2.5          # below this the stripe has too few pixels (at 2.5-3 px: 0.06 px linear, 0.14 px
                              # through a webcam, against OpenCV's 0.7-1.2 px)
@@ -120,6 +121,8 @@ class EdgeRefiner:
     tone_invariant: bool = True
     site_blur: "SiteBlur | None" = None   # the camera's blur at each pixel site (``site_blur``), None: not
                                           # measured, every site blurs alike
+    tone: "ToneCurveFit | None" = None    # the camera's tone curve (``tone_curve``), undone before the fit
+                                          # where modelled; None: not measured, grey levels taken as linear
 
     def __post_init__(self):
         import threading
@@ -193,10 +196,12 @@ class EdgeRefiner:
         return r.corners, r.ok
 
     def measure(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *,
-                predicted: bool = False, site_var: np.ndarray | None = None) -> Refinement:
+                predicted: bool = False, site_var: np.ndarray | None = None,
+                lut: np.ndarray | None = None) -> Refinement:
         """``refine`` with each corner's covariance, each side's tone bias and why a marker was not refined.
         ``site_var``: the pixel sites' blur variances (N_BLUR,3) to use instead of the camera's
-        ``site_blur``, or an empty (0,3) array to fit each site's blur per edge (``site_blur.estimate``)."""
+        ``site_blur``, or an empty (0,3) array to fit each site's blur per edge (``site_blur.estimate``);
+        ``lut``: grey level -> fitted level to use instead of the camera's ``tone`` (empty: none)."""
         corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
         n = len(corners)
         m = self.dictionary.modules
@@ -243,7 +248,7 @@ class EdgeRefiner:
                     if int(i) in last:
                         priors[k] = last[int(i)]
             bias, chi2, cov, passes = refine_kernel.refine_frame(
-                self.rays.x, self.rays.y, np.ascontiguousarray(gray), fx, Hs, boxes, self.outlines(Hs, fx, m), bank,
+                self.rays.x, self.rays.y, np.ascontiguousarray(gray), self._lut(lut, gray), fx, Hs, boxes, self.outlines(Hs, fx, m), bank,
                 which, mods, ok, params, self.tone_invariant, self._site_var(site_var), caps, SETTLE_PX, ACCEPT_PX,
                 SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels, edge_rss)
             if predicted:
@@ -261,6 +266,12 @@ class EdgeRefiner:
         return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
                           np.where(ok, chi2, 0.0), passes, reason, mods, priors[..., 2:],
                           np.where(ok[:, None, None], site_pixels, 0), np.where(ok[:, None], edge_rss, 0.0))
+
+    def _lut(self, given: np.ndarray | None, gray: np.ndarray) -> np.ndarray:
+        """The tone curve's table for the kernel: ``given``, else the camera's; empty (none) unless the image
+        is 8-bit, which the table is indexed by."""
+        lut = given if given is not None else (self.tone.lut if self.tone is not None else np.zeros(0))
+        return np.ascontiguousarray(lut, float) if gray.dtype == np.uint8 else np.zeros(0)
 
     def _site_var(self, given: np.ndarray | None) -> np.ndarray:
         """The edge fit's blur classes: ``given``, else the camera's (N_BLUR,3)."""

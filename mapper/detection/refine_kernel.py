@@ -127,8 +127,8 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
 
 
 @njit(deps=DEPS)
-def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant, blur_var,
-                 caps, settle, accept, settle_first, priors, site_pixels, edge_rss):
+def refine_frame(rx, ry, gray, lut, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant,
+                 blur_var, caps, settle, accept, settle_first, priors, site_pixels, edge_rss):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
     the windows close), until the corners move less than ``settle`` px or twice their own standard
@@ -136,7 +136,8 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
     windows are already close, so a small first move is its noise); a marker whose last pass still moved
     ``accept`` px or more, and more than four times its corners' standard deviation, is not refined.
 
-    Hs (n,3,3) start and result; boxes (n,4) and polys (n,P,2) where each marker's candidates may lie
+    lut: grey level -> the level the fits see (``scan_box``; empty: the grey level). Hs (n,3,3) start and
+    result; boxes (n,4) and polys (n,P,2) where each marker's candidates may lie
     (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
     (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
     seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in ``refine_marker``;
@@ -165,7 +166,8 @@ def refine_frame(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, para
         for g in range(wide_areas.shape[1]):
             expected = wide_areas[w, g] * mods[i] * mods[i]
             strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
-        nc = scan_box(rx, ry, gray, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV, cQ)
+        nc = scan_box(rx, ry, gray, lut, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV,
+                      cQ)
         moved = np.inf
         noise = 0.0
         prior = priors[i].copy()

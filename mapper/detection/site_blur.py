@@ -161,13 +161,22 @@ def _measure_all(refiner, samples, site_var: np.ndarray) -> list:
 
 
 def primed(refiner, frames: Iterable[tuple[int, np.ndarray]],
-           detect: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> Iterator[tuple[int, np.ndarray]]:
-    """``frames`` (k, grey) unchanged, once the refiner's ``site_blur`` is measured from the first
-    SAMPLE_FRAMES of them (markers found by ``detect``: grey -> (ids, corners (n,4,2) px)); a refiner that
-    already has one keeps it."""
-    if refiner.site_blur is not None:
+           detect: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], *,
+           tone: bool = False) -> Iterator[tuple[int, np.ndarray]]:
+    """``frames`` (k, grey) unchanged, once the camera's processing is measured from the first
+    SAMPLE_FRAMES of them (markers found by ``detect``: grey -> (ids, corners (n,4,2) px)): with ``tone``
+    its tone curve first (``tone_curve``), then, through it, its pixel sites' blur; what the refiner has
+    already it keeps."""
+    from mapper.detection import tone_curve
+
+    want_tone = tone and refiner.tone is None
+    if refiner.site_blur is not None and not want_tone:
         return iter(frames)
     it = iter(frames)
     head = list(itertools.islice(it, SAMPLE_FRAMES))
-    refiner.site_blur = estimate(refiner, [(g, *detect(g)) for _, g in head])
+    samples = [(g, *detect(g)) for _, g in head]
+    if want_tone:
+        refiner.tone = tone_curve.estimate(refiner, samples)
+    if refiner.site_blur is None:
+        refiner.site_blur = estimate(refiner, samples)
     return itertools.chain(head, it)
