@@ -60,15 +60,17 @@ def select(rx, ry, gray, fx, H, box, dep, m, end, half, junction) -> dict[int, n
             for k in np.unique(g[g >= 0])}
 
 
-def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var):
+def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var, sw=None):
     """``edgefit_kernel.fit_edges`` one edge at a time, with scipy's exact normal distribution: the same
     model (blur classes ``cls`` per pixel, tied through ``blur_var`` (4,3) or free when it is empty),
-    ridge, damping, steps and stopping rule. Edge k's pixels are starts[k]..+counts[k]. Returns (P, costs)."""
+    ridge, damping, steps and stopping rule, each pixel's residual weighted by sw (default 1). Edge k's pixels
+    are starts[k]..+counts[k]. Returns (P, costs)."""
+    sw = np.ones(len(x)) if sw is None else np.asarray(sw, float)
     P = np.array(P, float)
     costs = np.zeros(len(P))
     tied = len(blur_var) == 4
 
-    def evaluate(q, xs, ys, vs, cs):
+    def evaluate(q, xs, ys, vs, cs, ws):
         c, s = np.cos(q[0]), np.sin(q[0])
         if tied:
             sig2 = np.exp(2 * np.clip(q[4], -6, 3))
@@ -82,26 +84,27 @@ def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var):
         z = (c * xs + s * ys - q[1]) / sig
         Phi = ndtr(z)
         phi = INV_SQRT_2PI * np.exp(-0.5 * z * z)
-        r = q[2] + q[3] * Phi - vs
+        r = (q[2] + q[3] * Phi - vs) * ws
         gg = q[3] * phi / sig
         J = np.zeros((len(xs), 8))
         J[:, :4] = np.stack([gg * (-s * xs + c * ys), -gg, np.ones_like(z), Phi], axis=1)
         col = np.full(len(xs), 4) if tied else 4 + cs
         J[np.arange(len(xs)), col] = -q[3] * phi * z * w4
+        J *= ws[:, None]
         A = J.T @ J + np.diag(np.r_[np.zeros(4), np.full(4, 0.01 * q[3] ** 2)])
         return float(r @ r), A, J.T @ r
 
     for k in range(len(P)):
         sl = slice(starts[k], starts[k] + counts[k])
-        xs, ys, vs, cs = x[sl], y[sl], v[sl], cls[sl].astype(int)
+        xs, ys, vs, cs, ws = x[sl], y[sl], v[sl], cls[sl].astype(int), sw[sl]
         p = P[k].copy()
         lam = 1e-3
-        C, A, g = evaluate(p, xs, ys, vs, cs)
+        C, A, g = evaluate(p, xs, ys, vs, cs, ws)
         for _ in range(iterations):
             D = A + np.diag(lam * (np.diag(A) + 1e-9))
             step = -np.linalg.solve(D, g)
             q = p + step
-            Cn, An, gn = evaluate(q, xs, ys, vs, cs)
+            Cn, An, gn = evaluate(q, xs, ys, vs, cs, ws)
             if Cn < C:
                 p, C, A, g = q, Cn, An, gn
                 lam = max(lam * 0.3, 1e-12)

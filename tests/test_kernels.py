@@ -12,7 +12,6 @@ from mapper.sim.target import TargetModel
 from ramdesign.config import DesignConfig
 from ramdesign.transforms import R_from_r
 
-NO_LUT = np.zeros(0)          # grey levels as they are
 
 
 @pytest.fixture(scope="module")
@@ -59,21 +58,15 @@ def test_pixel_selection_matches_the_oracle(frame):
         X, Y, V, Q = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
         wide = ref.group_table(mid, wide=True)
         poly = ref.outlines(H[None], fx, 8)[0]
-        n = edge_groups.scan_box(rays.x, rays.y, img, NO_LUT, fx, np.linalg.inv(H), box, poly, wide,
+        n = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, poly, wide,
                                  np.ones(28, np.int64), 8, 10.0, X, Y, V, Q)
         # the outline only saves work: the whole box gives the same candidates
         whole = np.array([[box[0] - 1, box[2] - 1], [box[1] + 1, box[2] - 1], [box[1] + 1, box[3] + 1],
                           [box[0] - 1, box[3] + 1]], float)
         X2, Y2, V2, Q2 = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
-        n2 = edge_groups.scan_box(rays.x, rays.y, img, NO_LUT, fx, np.linalg.inv(H), box, whole, wide,
+        n2 = edge_groups.scan_box(rays.x, rays.y, img, fx, np.linalg.inv(H), box, whole, wide,
                                   np.ones(28, np.int64), 8, 10.0, X2, Y2, V2, Q2)
         assert n2 == n and np.array_equal(X2[:n], X[:n]) and np.array_equal(V2[:n], V[:n])
-        # a tone curve's inverse is looked up per pixel: the same candidates, their levels through it
-        lut = np.sqrt(np.arange(256.0)) * 16.0
-        X3, Y3, V3, Q3 = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
-        n3 = edge_groups.scan_box(rays.x, rays.y, img, lut, fx, np.linalg.inv(H), box, poly, wide,
-                                  np.ones(28, np.int64), 8, 10.0, X3, Y3, V3, Q3)
-        assert n3 == n and np.array_equal(X3[:n], X[:n]) and np.allclose(V3[:n], lut[V[:n].astype(int)])
         Gr, B = np.empty(n, np.int64), np.empty(n)
         edge_groups.classify_points(X, Y, n, np.linalg.inv(H), ref.group_table(mid), 8, Gr, B)
         want = oracles.select(rays.x, rays.y, img, fx, H, box, ref.depths(mid), 8, corners.END_MODULES,
@@ -86,10 +79,11 @@ def test_pixel_selection_matches_the_oracle(frame):
     assert checked >= 3
 
 
-@pytest.mark.parametrize("blur", ["tied", "free"])
-def test_edge_fit_matches_the_oracle(frame, blur):
+@pytest.mark.parametrize("blur,weighted", [("tied", False), ("free", False), ("tied", True)])
+def test_edge_fit_matches_the_oracle(frame, blur, weighted):
     """Both blur models: the sites' blurs tied through a camera's variances (a bilinear demosaic's, as
-    ``site_blur`` measures it), and fitted freely per site (what it measures them from)."""
+    ``site_blur`` measures it), and fitted freely per site (what it measures them from); and pixels weighted
+    (as through a tone curve undone)."""
     from mapper.detection.edgefit_kernel import NP, fit_edges, levels
     from mapper.camera.rays import undistort_pixels
 
@@ -121,8 +115,9 @@ def test_edge_fit_matches_the_oracle(frame, blur):
     blur_var = (np.array([[0.28, 0.0, 0.27], [-0.26, 0.0, -0.07], [-0.07, 0.0, -0.26], [0.05, 0.0, 0.06]])
                 if blur == "tied" else np.zeros((0, 3)))
     P = P0.copy()
-    C = fit_edges(x, y, v, starts4, counts4, P, 6, np.zeros((len(P), NP, NP)), blur_var)
-    P_ref, C_ref = oracles.fit_edges(x, y, v, q, starts, counts, P0, 6, blur_var)
+    sw = 1.0 / np.sqrt(0.5 + v / 128.0) if weighted else np.ones(len(v))
+    C = fit_edges(x, y, v, sw, starts4, counts4, P, 6, np.zeros((len(P), NP, NP)), blur_var)
+    P_ref, C_ref = oracles.fit_edges(x, y, v, q, starts, counts, P0, 6, blur_var, sw)
     np.testing.assert_allclose(P[:, :2], P_ref[:, :2], atol=1e-5)
     np.testing.assert_allclose(P[:, 2:], P_ref[:, 2:], rtol=1e-4, atol=1e-3)
     np.testing.assert_allclose(C, C_ref, rtol=1e-4)

@@ -187,12 +187,11 @@ def blur_class(r, c):
 
 
 @njit
-def scan_box(rx, ry, gray, lut, fx, Hinv, box, poly, wide, strides, m, mod_px, X, Y, V, Q):
+def scan_box(rx, ry, gray, fx, Hinv, box, poly, wide, strides, m, mod_px, X, Y, V, Q):
     """The pixels of a marker's box whose marker coordinates (through Hinv) fall where ``wide`` (the marker's
     group table with widened windows, so that later passes' small moves stay inside it) holds a group,
     every strides[g]-th along group g's edge (big edges need not all their pixels): X, Y (undistorted px),
-    V (grey level, through ``lut`` indexed by it unless lut is empty: the camera's tone curve undone) and Q
-    (its blur class: ``blur_class`` of its row and column). Only the columns of each
+    V (grey level) and Q (its blur class: ``blur_class`` of its row and column). Only the columns of each
     row inside ``poly`` (P,2) px are looked at: the image of the table's square, half the box of a turned
     marker. Returns the count written."""
     p = 0
@@ -209,7 +208,7 @@ def scan_box(rx, ry, gray, lut, fx, Hinv, box, poly, wide, strides, m, mod_px, X
                 continue
             X[p] = ux
             Y[p] = uy
-            V[p] = gray[r, c] if lut.shape[0] == 0 else lut[int(gray[r, c])]
+            V[p] = gray[r, c]
             Q[p] = blur_class(r, c)
             p += 1
     return p

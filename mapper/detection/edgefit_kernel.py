@@ -44,13 +44,14 @@ def phi_Phi(z):
 
 
 @njit(fastmath=True, deps=(edge_groups,))
-def normal_equations(x, y, v, st, ct, q, A, g, blur_var):
+def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
     """Cost of edge parameters q (theta, rho, a, b, log sigma, then three more log sigmas) over one group's
     pixels, those of blur class c at st[c]..st[c]+ct[c], and the Gauss-Newton normal equations (A, g)
     there. Model: a + b Phi((cos theta x + sin theta y - rho) / sigma_c). With ``blur_var`` (N_BLUR,3) the
     classes' blurs are tied: sigma_c^2 = sigma^2 + n' V_c n, V_c = [[Vxx, Vxy], [Vxy, Vyy]] from blur_var[c]
     and n the edge's normal, and q[5:] stay put; with an empty blur_var each class has its own sigma_c =
-    exp(q[4 + c]). Written with scalar accumulators, one loop per class, so the loops vectorise (the
+    exp(q[4 + c]). Each pixel's residual and Jacobian row are scaled by sw[i], the square root of its weight
+    (a tone curve undone stretches the noise of some levels: ``tone_curve``). Written with scalar accumulators, one loop per class, so the loops vectorise (the
     refiner spends most of its time here)."""
     c, s = math.cos(q[0]), math.sin(q[0])
     rho, a0, b0 = q[1], q[2], q[3]
@@ -77,30 +78,32 @@ def normal_equations(x, y, v, st, ct, q, A, g, blur_var):
         for i in range(st[k], st[k] + ct[k]):
             z = (c * x[i] + s * y[i] - rho) * isig
             phi, Phi = phi_Phi(z)
-            r = a0 + b0 * Phi - v[i]
+            w = sw[i]
+            r = (a0 + b0 * Phi - v[i]) * w
             tot += r * r
-            gg = b0 * phi * isig
+            gg = b0 * phi * isig * w
             j0 = gg * (-s * x[i] + c * y[i])
             j1 = -gg
-            j3 = Phi
-            j4 = -b0 * phi * z * w4
+            j2 = w
+            j3 = Phi * w
+            j4 = -b0 * phi * z * w4 * w
             g0 += j0 * r
             g1 += j1 * r
-            g2 += r
+            g2 += j2 * r
             g3 += j3 * r
             g4 += j4 * r
             a00 += j0 * j0
             a01 += j0 * j1
-            a02 += j0
+            a02 += j0 * j2
             a03 += j0 * j3
             a04 += j0 * j4
             a11 += j1 * j1
-            a12 += j1
+            a12 += j1 * j2
             a13 += j1 * j3
             a14 += j1 * j4
-            a22 += 1.0
-            a23 += j3
-            a24 += j4
+            a22 += j2 * j2
+            a23 += j2 * j3
+            a24 += j2 * j4
             a33 += j3 * j3
             a34 += j3 * j4
             a44 += j4 * j4
@@ -168,9 +171,9 @@ def settled(step):
 
 
 @njit(deps=(edge_groups,))
-def fit_edges(x, y, v, starts, counts, P, iterations, A_out, blur_var):
+def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var):
     """Per edge group k: Levenberg-Marquardt from P[k] (NP parameters, updated in place), its pixels of
-    blur class c at starts[k, c]..+counts[k, c]. Each trial point is visited once, for its cost and its
+    blur class c at starts[k, c]..+counts[k, c], weighted by sw^2 (``normal_equations``). Each trial point is visited once, for its cost and its
     normal equations together (kept when the step is taken). Returns the costs; the normal matrices at the
     solutions go to A_out (n,NP,NP)."""
     n = P.shape[0]
@@ -185,14 +188,14 @@ def fit_edges(x, y, v, starts, counts, P, iterations, A_out, blur_var):
         st, ct = starts[k], counts[k]
         p[:] = P[k]
         lam = 1e-3
-        C = normal_equations(x, y, v, st, ct, p, A, g, blur_var)
+        C = normal_equations(x, y, v, sw, st, ct, p, A, g, blur_var)
         for _ in range(iterations):
             if not _damped_step(A, g, lam, L, step):
                 lam *= 10.0
                 continue
             for a in range(NP):
                 q[a] = p[a] + step[a]
-            Cn = normal_equations(x, y, v, st, ct, q, An, gn, blur_var)
+            Cn = normal_equations(x, y, v, sw, st, ct, q, An, gn, blur_var)
             if Cn < C:
                 p[:] = q
                 C = Cn

@@ -21,10 +21,13 @@ DEPS = (edge_groups, edgefit_kernel, homography_kernel, small_linalg)
 
 
 @njit(deps=DEPS)
-def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, prior, max_pixels):
+def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, prior, max_pixels,
+                  lut, wlut):
     """One marker, one pass over its candidate pixels (cX, cY, cV, the first nc): classify them through the
     marker's ``group_table`` and H, fit the edges (at most ``max_pixels`` each), check them, solve H and the
-    tone bias. params: (min_pixels, reject, max_chi2, level_tolerance); blur_var: the blur classes' variances
+    tone bias. cV are grey levels; lut, wlut (256,): the level each is fitted as and the square root of its
+    weight (a tone curve undone: ``tone_curve``; empty: the grey level, weight 1). params: (min_pixels, reject,
+    max_chi2, level_tolerance); blur_var: the blur classes' variances
     (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
     before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner covariance (4,2,2), the groups'
     (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
@@ -37,6 +40,7 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     B = np.empty(nc)
     classify_points(cX, cY, nc, Hinv, table, m, Gr, B)
     X, Y, V, starts4, cnt4 = bucket(cX, cY, cV, cQ, Gr, B, nc, G, max_pixels, mod_px)
+    SW = np.ones(V.shape[0])
     cnt = np.zeros(G, np.int64)
     for g in range(G):
         for k in range(N_BLUR):
@@ -64,7 +68,13 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     for t in range(ng):
         st4[t], ct4[t] = starts4[gidx[t]], cnt4[gidx[t]]
     st, ct = st4[:, 0].copy(), cnt[gidx]                   # each group's pixels, all classes
-    lo, hi = levels(V, st, ct, 0.15, 0.85)
+    lo, hi = levels(V, st, ct, 0.15, 0.85)            # on the grey levels: a monotone table keeps the ranks
+    if lut.shape[0] > 0:
+        for t in range(ng):
+            lo[t], hi[t] = lut[int(lo[t])], lut[int(hi[t])]
+        for i in range(V.shape[0]):
+            code = int(V[i])
+            V[i], SW[i] = lut[code], wlut[code]
     P = np.zeros((ng, NP))
     for t in range(ng):
         L0, L1, L2 = marker_line(gside[t], gk[t], m)
@@ -81,7 +91,7 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
             P[t, 2] = lo[t]
             P[t, 3] = hi[t] - lo[t]
     AA = np.zeros((ng, NP, NP))
-    C = fit_edges(X, Y, V, st4, ct4, P, 6, AA, blur_var)
+    C = fit_edges(X, Y, V, SW, st4, ct4, P, 6, AA, blur_var)
     levels_out = np.full((G, NP - 2), np.nan)
     pixels_out = np.zeros((G, N_BLUR), np.int64)
     cost_out = np.zeros(G)
@@ -127,7 +137,7 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
 
 
 @njit(deps=DEPS)
-def refine_frame(rx, ry, gray, lut, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant,
+def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant,
                  blur_var, caps, settle, accept, settle_first, priors, site_pixels, edge_rss):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
@@ -136,8 +146,7 @@ def refine_frame(rx, ry, gray, lut, fx, Hs, boxes, polys, bank, which, mods, ok,
     windows are already close, so a small first move is its noise); a marker whose last pass still moved
     ``accept`` px or more, and more than four times its corners' standard deviation, is not refined.
 
-    lut: grey level -> the level the fits see (``scan_box``; empty: the grey level). Hs (n,3,3) start and
-    result; boxes (n,4) and polys (n,P,2) where each marker's candidates may lie
+    lut, wlut: as in ``refine_marker``. Hs (n,3,3) start and result; boxes (n,4) and polys (n,P,2) where each marker's candidates may lie
     (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
     (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
     seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in ``refine_marker``;
@@ -166,14 +175,13 @@ def refine_frame(rx, ry, gray, lut, fx, Hs, boxes, polys, bank, which, mods, ok,
         for g in range(wide_areas.shape[1]):
             expected = wide_areas[w, g] * mods[i] * mods[i]
             strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
-        nc = scan_box(rx, ry, gray, lut, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV,
-                      cQ)
+        nc = scan_box(rx, ry, gray, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV, cQ)
         moved = np.inf
         noise = 0.0
         prior = priors[i].copy()
         for p in range(caps.shape[0]):
             res = refine_marker(cX, cY, cV, cQ, nc, H, tables[w], m, mods[i], params, tone_invariant, blur_var, prior,
-                                caps[p])
+                                caps[p], lut, wlut)
             passes[i] = p + 1
             if not res[0]:
                 moved = np.inf

@@ -13,17 +13,20 @@ each of its edges truly is (its lines are the tone-free ones); in linear light a
 is a symmetric blurred step a + b Phi(z / sigma). So the grey levels V of every edge's pixels, at signed
 distances z from its line, are fitted as V = lo + (hi - lo) G(a + b Phi(z / sigma)), with a, b, sigma per
 edge and one monotone curve G for all, log G' a Legendre polynomial of degree DEGREE (smooth, monotone by
-construction, no knots to place), G(0) = 0 and G(1) = 1. The refiner then reads each pixel through G's
-inverse (a 256-entry table, ``edge_groups.scan_box``). The curve is modelled only on evidence: the edges'
+construction, no knots to place), G(0) = 0 and G(1) = 1. The refiner then fits each pixel's level through
+G's inverse (a 256-entry table, ``refine_kernel.refine_marker``), weighted by G's slope there (``weights_of``:
+the noise and the compression's errors were added to the grey levels, and undoing the curve stretches them;
+unweighted, webcam's worst station came to 0.109 mm, weighted 0.089 mm). The curve is modelled only on
+evidence: the edges'
 residuals fall by MIN_GAIN or more (linear sensor: 2.56 -> 2.55 DN, not modelled; gamma 2.2: 10.2 -> 4.7
 DN), and through it the tone-invariant fit's bias towards black falls to half or less (it does to 3-8 %
 on the simulated profiles). Against the simulator's true curves the measured one is within 0.03-0.07 of
 the range (``tests/test_tone_curve.py``).
 
-Why not by default: linearising also turns what a camera does after its curve (JPEG's ringing, an unsharp
-mask) asymmetric, and on two simulated cameras drawn at random, with JPEG quality 61-69, tracking got worse
-with the true curve undone as with the measured one (random 21's worst station 0.054 -> 0.207 mm with the
-true curve); see docs/benchmarks.md for where it helps and where it does not.
+Why not by default: on the two simulated cameras drawn at random (strong S-shaped contrast, JPEG quality
+61-69) tracking got worse, with the simulator's true curve undone as with the measured one (random 21's worst
+station 0.054 -> 0.207 mm with the true curve, unweighted); what a camera does after its curve (JPEG's
+ringing, an unsharp mask) is not a blurred step through it. See docs/benchmarks.md for where it helps.
 
 Written here with scipy's least_squares over G's few coefficients, each evaluation solving every edge's
 (a, b, log sigma) by vectorised Gauss-Newton (variable projection): a general sparse solver over all the
@@ -140,6 +143,14 @@ class ToneCurveFit:
         return (f"tone curve: mid-grey is {mid:.2f} of the way in linear light (0.50: linear), {what} (on "
                 f"{self.edges} edges of {self.frames} frames, residual {self.residual_straight_dn:.2f} -> "
                 f"{self.residual_dn:.2f} DN)")
+
+
+def weights_of(lut: np.ndarray) -> np.ndarray:
+    """(256,) the square root of each grey level's weight through ``lut``: 1 / d lut / dV, so that the fit's
+    residuals stay in grey levels, where the sensor's noise and the compression's errors were added (undoing
+    a curve stretches them by its slope: fitted unweighted, the stretched levels would rule the fit)."""
+    slope = np.gradient(np.asarray(lut, float))
+    return 1.0 / np.maximum(slope, 0.05 * max(float(np.median(slope)), 1e-9))
 
 
 def none() -> ToneCurveFit:
