@@ -153,11 +153,6 @@ def weights_of(lut: np.ndarray) -> np.ndarray:
     return 1.0 / np.maximum(slope, 0.05 * max(float(np.median(slope)), 1e-9))
 
 
-def none() -> ToneCurveFit:
-    """A fit that models nothing (grey levels as they are)."""
-    return ToneCurveFit(np.zeros(DEGREE), 0.0, 255.0, 0, 0, 0.0, 0.0)
-
-
 def edge_samples(refiner: "EdgeRefiner", gray: np.ndarray, ids: np.ndarray, r: "Refinement"):
     """[(z px, V, sigma px)] for each fitted edge of each marker ``r`` refined: up to PIXELS_PER_EDGE of its
     pixels (``group_table`` through the refined homography), z their signed distance from its line (towards
