@@ -248,9 +248,10 @@ class EdgeRefiner:
                     if int(i) in last:
                         priors[k] = last[int(i)]
             bias, chi2, cov, passes = refine_kernel.refine_frame(
-                self.rays.x, self.rays.y, np.ascontiguousarray(gray), *self._lut(lut, gray), fx, Hs, boxes, self.outlines(Hs, fx, m), bank,
-                which, mods, ok, params, self.tone_invariant, self._site_var(site_var), caps, SETTLE_PX, ACCEPT_PX,
-                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels, edge_rss)
+                self.rays.x, self.rays.y, np.ascontiguousarray(gray), *self._lut(lut, gray), fx, Hs, boxes,
+                self.outlines(Hs, fx, m), bank, which, mods, ok, params, self.tone_invariant,
+                self._site_var(site_var), caps, SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0,
+                priors, site_pixels, edge_rss)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:
@@ -270,12 +271,16 @@ class EdgeRefiner:
     def _lut(self, given: np.ndarray | None, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The tone curve's tables for the kernel, (level, sqrt weight) of each grey level: ``given`` (the
         levels; weights from its slope), else the camera's; empty (none) unless the image is 8-bit."""
-        from mapper.detection.tone_curve import weights_of
+        none = np.zeros(0), np.zeros(0)
+        if gray.dtype != np.uint8:
+            return none
+        if given is None:
+            return none if self.tone is None or self.tone.lut.size == 0 else (self.tone.lut, self.tone.weights)
+        if given.size == 0:
+            return none
+        from mapper.detection.tone_curve import weights_of     # tone_curve imports this module
 
-        lut = given if given is not None else (self.tone.lut if self.tone is not None else np.zeros(0))
-        if lut.size == 0 or gray.dtype != np.uint8:
-            return np.zeros(0), np.zeros(0)
-        return np.ascontiguousarray(lut, float), weights_of(lut)
+        return np.ascontiguousarray(given, float), weights_of(given)
 
     def _site_var(self, given: np.ndarray | None) -> np.ndarray:
         """The edge fit's blur classes: ``given``, else the camera's (N_BLUR,3)."""

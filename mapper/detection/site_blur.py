@@ -35,6 +35,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from mapper.camera.rays import undistort_pixels
+from mapper.detection import tone_curve
 from mapper.detection.edge_groups import N_BLUR
 
 SAMPLE_FRAMES = 6         # a video's first frames, fitted freely for the estimate (20-60 usable edges each)
@@ -167,8 +168,6 @@ def primed(refiner, frames: Iterable[tuple[int, np.ndarray]],
     SAMPLE_FRAMES of them (markers found by ``detect``: grey -> (ids, corners (n,4,2) px)): with ``tone``
     its tone curve first (``tone_curve``), then, through it, its pixel sites' blur; what the refiner has
     already it keeps."""
-    from mapper.detection import tone_curve
-
     want_tone = tone and refiner.tone is None
     if refiner.site_blur is not None and not want_tone:
         return iter(frames)

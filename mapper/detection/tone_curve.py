@@ -35,6 +35,7 @@ edges' parameters at once would be slower and no more exact.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -42,7 +43,7 @@ import numpy as np
 
 from mapper.camera.rays import undistort_pixels
 from mapper.detection.corners import UNIT_SQUARE, homographies
-from mapper.detection.edge_groups import TABLE_STEP, marker_line
+from mapper.detection.edge_groups import classify_points, marker_line
 
 if TYPE_CHECKING:
     from mapper.detection.corners import EdgeRefiner, Refinement
@@ -108,14 +109,20 @@ class ToneCurveFit:
                 and self.residual_dn <= (1.0 - MIN_GAIN) * self.residual_straight_dn)
         return fits and (self.bias_through_px is None or self.bias_through_px <= MAX_BIAS_LEFT * self.bias_px)
 
-    @property
+    @functools.cached_property
     def lut(self) -> np.ndarray:
         """(256,) the level the edge fit sees for each grey level: lo + (hi - lo) G^-1((V - lo) / (hi - lo)),
-        so that levels keep their range in DN; empty when not modelled (the grey levels as they are)."""
+        so that levels keep their range in DN; empty when not modelled (the grey levels as they are). Kept:
+        every frame's refinement reads it."""
         if not self.modelled:
             return np.zeros(0)
         t = np.clip((np.arange(256.0) - self.lo_dn) / (self.hi_dn - self.lo_dn), 0.0, 1.0)
         return self.lo_dn + (self.hi_dn - self.lo_dn) * _Curve(self.coefficients).inverse(t)
+
+    @functools.cached_property
+    def weights(self) -> np.ndarray:
+        """(256,) ``weights_of`` the lut (empty when not modelled)."""
+        return weights_of(self.lut) if self.lut.size else np.zeros(0)
 
     def linear_level(self, dn: float) -> float:
         """The linearised level of grey level ``dn`` as a share of the range (0 at lo_dn, 1 at hi_dn)."""
@@ -170,15 +177,8 @@ def edge_samples(refiner: "EdgeRefiner", gray: np.ndarray, ids: np.ndarray, r: "
         ux = refiner.rays.x[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1].ravel() * fx
         uy = refiner.rays.y[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1].ravel() * fx
         V = gray[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1].ravel().astype(float)
-        w = Hi[2, 0] * ux + Hi[2, 1] * uy + Hi[2, 2]
-        u = (Hi[0, 0] * ux + Hi[0, 1] * uy + Hi[0, 2]) / w
-        v = (Hi[1, 0] * ux + Hi[1, 1] * uy + Hi[1, 2]) / w
-        table = refiner.group_table(int(ids[i]))
-        n = table.shape[0]
-        iu, iv = np.floor((u + 1.0) / TABLE_STEP).astype(int), np.floor((v + 1.0) / TABLE_STEP).astype(int)
-        inside = (iu >= 0) & (iv >= 0) & (iu < n) & (iv < n)
-        g = np.full(u.shape, -1)
-        g[inside] = table[iu[inside], iv[inside]]
+        g, along = np.empty(len(ux), np.int64), np.empty(len(ux))
+        classify_points(ux, uy, len(ux), Hi, refiner.group_table(int(ids[i])), m, g, along)
         for gg in range(4 * (m - 1)):
             k = np.flatnonzero(g == gg)
             if len(k) < MIN_EDGE_PIXELS or r.site_pixels[i, gg].sum() == 0:
