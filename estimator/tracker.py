@@ -10,7 +10,7 @@ import numpy as np
 
 from mapper.camera import Camera
 from mapper.detection import site_blur
-from mapper.detection.corners import MIN_MODULE_PX, EdgeRefiner
+from mapper.detection.corners import MIN_MODULE_PX, EdgeRefiner, load_kernels
 from mapper.detection.detect import make_detector
 from ramdesign.dictionaries import resolve_dictionary
 from ramdesign.markermap import MarkerMap
@@ -47,6 +47,8 @@ class Tracker:
         self.camera = camera
         self.dict = resolve_dictionary(mm.dictionary)
         self.det = make_detector(self.dict)
+        if refine:
+            load_kernels(camera, self.dict)       # while the first frames are read and detected
         self.refiner = EdgeRefiner.for_camera(camera, self.dict) if refine else None
         self.margin = roi_margin
         self.prev: np.ndarray | None = None

@@ -48,13 +48,10 @@ def R_from_r(r: np.ndarray) -> np.ndarray:
         K = skew(r)
         return (np.eye(3) + np.where(small, 1.0, np.sin(th) / safe) * K
                 + np.where(small, 0.0, (1 - np.cos(th)) / safe ** 2) * (K @ K))
-    th = np.linalg.norm(r)          # one vector: scalar arithmetic, 8 us a call against the batch form's 29
-    if th < 1e-12:
-        K = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
-        return np.eye(3) + K
-    k = r / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+    import cv2       # one vector: OpenCV's Rodrigues, 1.6 us a call against 9 in numpy (it runs for every
+                     # marker of every mapping frame)
+
+    return cv2.Rodrigues(np.ascontiguousarray(r))[0]
 
 
 def r_from_R(R: np.ndarray) -> np.ndarray:

@@ -103,14 +103,15 @@ def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var, sw=None):
         for _ in range(iterations):
             D = A + np.diag(lam * (np.diag(A) + 1e-9))
             step = -np.linalg.solve(D, g)
+            settled = (abs(step[1]) < 1e-3 and abs(step[0]) < 1e-5 and np.all(np.abs(step[4:]) < 1e-3)
+                       and abs(step[2]) < 0.05 and abs(step[3]) < 0.05)
+            if settled:
+                break
             q = p + step
             Cn, An, gn = evaluate(q, xs, ys, vs, cs, ws)
             if Cn < C:
                 p, C, A, g = q, Cn, An, gn
                 lam = max(lam * 0.3, 1e-12)
-                if (abs(step[1]) < 1e-3 and abs(step[0]) < 1e-5 and np.all(np.abs(step[4:]) < 1e-3)
-                        and abs(step[2]) < 0.05 and abs(step[3]) < 0.05):
-                    break
             else:
                 lam *= 10.0
         P[k], costs[k] = p, C
@@ -185,3 +186,51 @@ def refine_pose(obj, img, camera, T0, *, weights=None, delta_px: float = 1.0, it
                 break
     A = np.einsum("n,nri,nrj->ij", wts, J, J)
     return T, A, r
+
+
+def homographies(src, dst):
+    """``marker_kernel.homographies``: the eight equations of each marker's four correspondences, batched."""
+    n = len(dst)
+    A = np.zeros((n, 8, 8))
+    b = np.zeros((n, 8))
+    for k in range(4):
+        u, v = src[k]
+        x, y = dst[:, k, 0], dst[:, k, 1]
+        A[:, 2 * k, 0:3] = [u, v, 1.0]
+        A[:, 2 * k, 6] = -u * x
+        A[:, 2 * k, 7] = -v * x
+        A[:, 2 * k + 1, 3:6] = [u, v, 1.0]
+        A[:, 2 * k + 1, 6] = -u * y
+        A[:, 2 * k + 1, 7] = -v * y
+        b[:, 2 * k], b[:, 2 * k + 1] = x, y
+    h = np.linalg.solve(A, b[..., None])[..., 0]
+    return np.concatenate([h, np.ones((n, 1))], axis=1).reshape(n, 3, 3)
+
+
+def module_px(Hs, m):
+    """``marker_kernel.module_px``: the least singular value of each homography's Jacobian at the centre."""
+    c = np.array([m / 2.0, m / 2.0, 1.0])
+    p = Hs @ c
+    w = p[:, 2:3]
+    J = (Hs[:, :2, :2] - p[:, :2, None] * Hs[:, 2:3, :2] / w[..., None]) / w[..., None]
+    return np.linalg.svd(J, compute_uv=False)[:, -1]
+
+
+def plane_points_px(camera, Hs, points, scale=1.0):
+    """``marker_kernel.plane_points_px``: marker points through each homography, then the camera."""
+    q = np.einsum("nij,kj->nki", Hs, points)
+    xy = q[..., :2] / q[..., 2:3] / scale
+    return camera.project(np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1))
+
+
+def bilinear(gray, uv):
+    """``marker_kernel.bilinear``: grey levels at sub-pixel points, clamped to the image."""
+    H, W = gray.shape
+    x = np.clip(uv[..., 0], 0, W - 1.001)
+    y = np.clip(uv[..., 1], 0, H - 1.001)
+    x0, y0 = x.astype(int), y.astype(int)
+    fx, fy = x - x0, y - y0
+    g = gray.astype(float)
+    a = g[y0, x0] * (1 - fx) + g[y0, x0 + 1] * fx
+    b = g[y0 + 1, x0] * (1 - fx) + g[y0 + 1, x0 + 1] * fx
+    return a * (1 - fy) + b * fy

@@ -238,3 +238,47 @@ def test_small_linear_algebra_matches_numpy(rng):
     # pivoting: a zero on the diagonal is no obstacle
     P = np.array([[0.0, 1.0, 2.0], [1.0, 0.0, 3.0], [4.0, 5.0, 0.0]])
     np.testing.assert_allclose(L.solve(P, np.ones(3)), np.linalg.solve(P, np.ones(3)), rtol=1e-12)
+
+
+def test_marker_geometry_matches_the_oracles(rng):
+    from mapper.camera import Camera
+    from mapper.detection import marker_kernel
+
+    cam = thesis_webcam()
+    cam = Camera(cam.width, cam.height, cam.K, np.r_[cam.dist[:5], 0.01, -0.002, 0.003])   # rational terms too
+    square = corners.UNIT_SQUARE * 8
+    dst = np.array([[200, 150], [330, 170], [310, 290], [190, 270]], float) + rng.normal(0, 20, (6, 4, 2))
+    Hs = corners.homographies(square, dst)
+    np.testing.assert_allclose(Hs, oracles.homographies(square, dst), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("nij,kj->nki", Hs, np.c_[square, np.ones(4)])[..., :2]
+                               / np.einsum("nij,kj->nki", Hs, np.c_[square, np.ones(4)])[..., 2:], dst, atol=1e-9)
+    np.testing.assert_allclose(corners.module_px(Hs, 8), oracles.module_px(Hs, 8), rtol=1e-10)
+    pts = np.c_[rng.uniform(-1, 9, (30, 2)), np.ones(30)]
+    fx = cam.K[0, 0]
+    np.testing.assert_allclose(corners.marker_points_px(cam, Hs, pts, fx), oracles.plane_points_px(cam, Hs, pts, fx),
+                               atol=1e-9)
+    gray = rng.integers(0, 256, (40, 60)).astype(np.uint8)
+    uv = rng.uniform(-3, 63, (5, 7, 2))
+    out = np.empty((5, 7))
+    marker_kernel.bilinear(gray, uv, out)
+    np.testing.assert_allclose(out, oracles.bilinear(gray, uv), atol=1e-9)
+
+
+def test_kernel_loading_uses_the_signatures_of_a_real_refinement(frame):
+    """``corners.load_kernels`` must load the very specialisations a run calls (any other would be compiled
+    afresh, seconds instead of a saving): after a real refinement, it adds none."""
+    from mapper.camera import undistort_kernel
+    from mapper.detection import codes, edge_groups, marker_kernel, refine_kernel
+
+    cfg, cam, rays, img, truth = frame
+    ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info)
+    ids = np.array(sorted(truth))
+    ref.measure(img, ids, np.array([truth[i] for i in ids]))
+    codes.codes_match_px(img, np.array([truth[ids[0]]]), np.zeros((1, 4), bool))
+    kernels = [refine_kernel.refine_frame, undistort_kernel.undistort_kernel, edge_groups.group_table,
+               edge_groups.group_areas, marker_kernel.homographies, marker_kernel.module_px,
+               marker_kernel.plane_points_px, marker_kernel.bilinear]
+    before = [list(k.signatures) for k in kernels]
+    assert all(before)
+    corners.load_kernels(cam, cfg.dict_info).join(timeout=60)
+    assert [list(k.signatures) for k in kernels] == before

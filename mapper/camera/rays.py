@@ -42,6 +42,7 @@ class LazyRays:
         self.x = np.full((H, W), np.nan)
         self.y = np.full((H, W), np.nan)
         self._done = np.zeros((-(-H // TILE_PX), -(-W // TILE_PX)), bool)
+        self._done_sums = _summed_area(self._done)
         self._lock = threading.Lock()          # detection threads share one ray map
 
     def ensure(self, boxes) -> None:
@@ -55,10 +56,15 @@ class LazyRays:
         tx1 = (np.clip(b[:, 1], 0, W) - 1) // TILE_PX + 1
         ty0 = np.clip(b[:, 2], 0, H) // TILE_PX
         ty1 = (np.clip(b[:, 3], 0, H) - 1) // TILE_PX + 1
+        # how many of each box's tiles are done, from a summed-area table of the done tiles (one array
+        # operation for all boxes: a check per box in Python was 0.2 ms of every frame's refinement)
+        S = self._done_sums
+        done = S[ty1, tx1] - S[ty0, tx1] - S[ty1, tx0] + S[ty0, tx0]
+        area = np.maximum(ty1 - ty0, 0) * np.maximum(tx1 - tx0, 0)
+        if np.all(done >= area):
+            return                        # the usual case once a target has been in view: nothing to compute
         tiles = [(y0, y1, x0, x1) for y0, y1, x0, x1 in zip(ty0.tolist(), ty1.tolist(), tx0.tolist(), tx1.tolist())
                  if y1 > y0 and x1 > x0]
-        if all(self._done[y0:y1, x0:x1].all() for y0, y1, x0, x1 in tiles):
-            return                        # the usual case once a target has been in view: nothing to compute
         with self._lock:
             self._fill(tiles)
 
@@ -80,6 +86,7 @@ class LazyRays:
         self.x[rows, cols] = xy[:, 0]
         self.y[rows, cols] = xy[:, 1]
         self._done[todo[:, 0], todo[:, 1]] = True
+        self._done_sums = _summed_area(self._done)      # published last: a reader never sees rays not yet set
 
     def __getstate__(self):
         # a copy in another process starts empty and fills its own tiles: no 15 MB of NaN through a pipe
@@ -91,6 +98,13 @@ class LazyRays:
     @property
     def tiles_done(self) -> int:
         return int(self._done.sum())
+
+
+def _summed_area(done: np.ndarray) -> np.ndarray:
+    """(h+1, w+1) counts of True in done[:i, :j]."""
+    S = np.zeros((done.shape[0] + 1, done.shape[1] + 1), np.int64)
+    S[1:, 1:] = np.cumsum(np.cumsum(done, axis=0), axis=1)
+    return S
 
 
 @dataclass

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mapper.detection import marker_kernel
+
 MAX_CELL_ERRORS = 2           # samples allowed to read wrong (glare, a speck); a misprediction breaks many
 MIN_CONTRAST = 12.0           # grey levels between the black and the white cells' means
 EDGE_MARGIN_PX = 4.0          # predicted corners this close to the image border are not used
@@ -49,13 +51,10 @@ def codes_match_px(gray: np.ndarray, uv: np.ndarray, black: np.ndarray) -> np.nd
 
 
 def bilinear(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Grey levels at sub-pixel positions (pixel centres at integer coordinates), clamped to the image."""
-    H, W = gray.shape
-    x = np.clip(uv[..., 0], 0, W - 1.001)
-    y = np.clip(uv[..., 1], 0, H - 1.001)
-    x0, y0 = x.astype(int), y.astype(int)
-    fx, fy = x - x0, y - y0
-    g = gray.astype(np.float32, copy=False) if gray.dtype != np.uint8 else gray
-    a = g[y0, x0] * (1 - fx) + g[y0, x0 + 1] * fx
-    b = g[y0 + 1, x0] * (1 - fx) + g[y0 + 1, x0 + 1] * fx
-    return a * (1 - fy) + b * fy
+    """Grey levels at sub-pixel positions uv (...,2) (pixel centres at integer coordinates), clamped to the
+    image (``marker_kernel.bilinear``)."""
+    uv = np.asarray(uv, float)
+    flat = np.ascontiguousarray(uv.reshape(1, -1, 2))
+    out = np.empty(flat.shape[:2])
+    marker_kernel.bilinear(np.ascontiguousarray(gray, None if gray.dtype == np.uint8 else float), flat, out)
+    return out.reshape(uv.shape[:-1])

@@ -42,7 +42,7 @@ from ramdesign.marker_image import marker_cells
 
 from mapper.camera import Camera
 from mapper.camera.rays import LazyRays, RayMap, undistort_pixels
-from mapper.detection import edge_groups, edgefit_kernel, refine_kernel
+from mapper.detection import edge_groups, edgefit_kernel, marker_kernel, refine_kernel
 
 if TYPE_CHECKING:
     from mapper.detection.site_blur import SiteBlur
@@ -296,12 +296,46 @@ class EdgeRefiner:
         return marker_points_px(self.camera, Hs, _outline_points(m), fx)
 
 
+def load_kernels(camera: Camera, dictionary: MarkerDictionary):
+    """Load the refinement's compiled kernels from numba's cache on a thread of their own, and return it.
+
+    Why: the first call of a compiled kernel in a process loads it, and numba sets up its compiler with it
+    (0.42-0.5 s on this machine, 0.2 s of it importing scipy's BLAS bindings), which ``ram map`` otherwise
+    waits for with one core idle. Started before the video is opened, it runs while the main thread reads
+    the first frames and OpenCV detects their markers (which release the GIL). It refines one marker of
+    ``dictionary`` on a blank image of a 96 x 96 copy of ``camera`` (the same argument types as every real
+    call, so the very machine code the run will use is loaded); any error is left for the real call."""
+    import threading
+
+    def work():
+        try:
+            K = camera.K.copy()
+            K[0, 2] = K[1, 2] = 48.0
+            small = Camera(96, 96, K, camera.dist)
+            ref = EdgeRefiner.for_camera(small, dictionary)
+            m = dictionary.modules
+            square = np.array([[24.0, 24.0], [72.0, 24.0], [72.0, 72.0], [24.0, 72.0]])
+            gray = np.full((96, 96), 128, np.uint8)
+            ref.measure(gray, np.array([0]), square[None])
+            from mapper.detection.codes import codes_match_px
+
+            codes_match_px(gray, square[None], np.zeros((1, 4), bool))
+        except Exception:             # an optimisation only: the run's own first call reports any problem
+            pass
+
+    th = threading.Thread(target=work, name="load-kernels", daemon=True)
+    th.start()
+    return th
+
+
 def marker_points_px(camera: Camera, Hs: np.ndarray, points: np.ndarray, scale: float = 1.0) -> np.ndarray:
     """(n,k,2) px: homogeneous marker points (k,3) through each homography Hs (n,3,3) (marker -> undistorted
     normalised coordinates times ``scale``), then through the camera's distortion into the image."""
-    q = np.einsum("nij,kj->nki", Hs, points)
-    xy = q[..., :2] / q[..., 2:3] / scale
-    return camera.project(np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1))
+    Hs = np.ascontiguousarray(Hs, float).reshape(-1, 3, 3)
+    points = np.ascontiguousarray(points, float)
+    out = np.empty((len(Hs), len(points), 2))
+    marker_kernel.plane_points_px(Hs, points, float(scale), camera.K, camera.dist14, out)
+    return out
 
 
 @functools.lru_cache(maxsize=None)
@@ -323,27 +357,15 @@ def _corner_points(m: int) -> np.ndarray:
 def module_px(Hs: np.ndarray, m: int) -> np.ndarray:
     """(n,) the smallest image size of one module, px: the least singular value of each homography's
     Jacobian d(x, y)/d(u, v) at the marker's centre (marker modules -> undistorted px)."""
-    c = np.array([m / 2.0, m / 2.0, 1.0])
-    p = Hs @ c                                                     # (n,3)
-    w = p[:, 2:3]
-    J = (Hs[:, :2, :2] - p[:, :2, None] * Hs[:, 2:3, :2] / w[..., None]) / w[..., None]
-    return np.linalg.svd(J, compute_uv=False)[:, -1]
+    Hs = np.ascontiguousarray(Hs, float).reshape(-1, 3, 3)
+    out = np.empty(len(Hs))
+    marker_kernel.module_px(Hs, float(m), out)
+    return out
 
 
 def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """(n,3,3) homographies mapping the four points ``src`` (4,2) onto each ``dst`` (n,4,2), h33 = 1."""
-    n = len(dst)
-    A = np.zeros((n, 8, 8))
-    b = np.zeros((n, 8))
-    for k in range(4):
-        u, v = src[k]
-        x, y = dst[:, k, 0], dst[:, k, 1]
-        A[:, 2 * k, 0:3] = [u, v, 1.0]
-        A[:, 2 * k, 6] = -u * x
-        A[:, 2 * k, 7] = -v * x
-        A[:, 2 * k + 1, 3:6] = [u, v, 1.0]
-        A[:, 2 * k + 1, 6] = -u * y
-        A[:, 2 * k + 1, 7] = -v * y
-        b[:, 2 * k], b[:, 2 * k + 1] = x, y
-    h = np.linalg.solve(A, b[..., None])[..., 0]
-    return np.concatenate([h, np.ones((n, 1))], axis=1).reshape(n, 3, 3)
+    dst = np.ascontiguousarray(dst, float).reshape(-1, 4, 2)
+    out = np.empty((len(dst), 3, 3))
+    marker_kernel.homographies(np.ascontiguousarray(src, float), dst, out)
+    return out

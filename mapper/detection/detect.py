@@ -15,6 +15,7 @@ video (corners 20 px off their constant velocity) predicts none and is detected 
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 
@@ -26,7 +27,8 @@ from mapper.camera import Camera
 from mapper.camera.rays import undistort_pixels
 from mapper.detection import site_blur
 from mapper.detection.codes import cell_samples, codes_match_px, inside_image
-from mapper.detection.corners import DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies, marker_points_px
+from mapper.detection.corners import (DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies, load_kernels,
+                                      marker_points_px)
 from mapper.detection.video import VideoSource
 
 SEGMENT_FRAMES = 8           # frames a segment: the first detected, the others predicted
@@ -156,9 +158,7 @@ def predict_markers(refiner: EdgeRefiner, gray: np.ndarray, track: dict[int, lis
         return np.zeros(0, int), np.zeros((0, 4, 2))
     ids = np.array(sorted(track), int)
     guesses = [np.array([2 * track[i][-1] - track[i][0] for i in ids]), np.array([track[i][-1] for i in ids])]
-    m = refiner.dictionary.modules
-    s, t, r, c = cell_samples(m)
-    samples = np.c_[s, t, np.ones_like(s)]
+    samples, r, c = _code_samples(refiner.dictionary.modules)
     black = np.stack([refiner.cells(int(i))[r, c] for i in ids])
     found = np.zeros(len(ids), bool)
     out = np.zeros((len(ids), 4, 2))
@@ -174,6 +174,13 @@ def predict_markers(refiner: EdgeRefiner, gray: np.ndarray, track: dict[int, lis
         found[sel] = True
         out[sel] = guess[sel]
     return ids[found], out[found]
+
+
+@functools.lru_cache(maxsize=None)
+def _code_samples(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``cell_samples(m)`` as homogeneous points of the unit square (S,3), and their cells' rows and columns."""
+    s, t, r, c = cell_samples(m)
+    return np.c_[s, t, np.ones_like(s)], r, c
 
 
 def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None,
@@ -232,6 +239,8 @@ def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary
     from ramdesign.progress import bar as progress_bar
 
     workers = max(1, workers or min(os.cpu_count() or 1, 8))
+    if refine:
+        load_kernels(camera, dictionary)       # while the first frames are read and detected
     if refine and refiner is None:
         refiner = EdgeRefiner.for_camera(camera, dictionary)
     refiner = refiner if refine else None

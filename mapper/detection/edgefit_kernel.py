@@ -193,6 +193,8 @@ def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var):
             if not _damped_step(A, g, lam, L, step):
                 lam *= 10.0
                 continue
+            if settled(step):       # settled where it stands: the trial point, a step this small, is not
+                break               # worth its pass over the pixels (5 % of the refinement)
             for a in range(NP):
                 q[a] = p[a] + step[a]
             Cn = normal_equations(x, y, v, sw, st, ct, q, An, gn, blur_var)
@@ -202,8 +204,6 @@ def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var):
                 A[:, :] = An
                 g[:] = gn
                 lam = max(lam * 0.3, 1e-12)
-                if settled(step):
-                    break
             else:
                 lam *= 10.0
         P[k] = p

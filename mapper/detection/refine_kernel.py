@@ -20,9 +20,21 @@ from mapper.small_linalg import inv3
 DEPS = (edge_groups, edgefit_kernel, homography_kernel, small_linalg)
 
 
+@njit(inline="always", deps=DEPS)
+def _image_line(Hinv, side, k, m):
+    """The marker line of edge (side, k) in undistorted px through H (its inverse Hinv): (l0, l1, l2) scaled
+    so that (l0, l1) is the unit normal (the fit's theta), with l0 x + l1 y + l2 = 0 on the line."""
+    L0, L1, L2 = marker_line(side, k, m)
+    l0 = Hinv[0, 0] * L0 + Hinv[1, 0] * L1 + Hinv[2, 0] * L2
+    l1 = Hinv[0, 1] * L0 + Hinv[1, 1] * L1 + Hinv[2, 1] * L2
+    l2 = Hinv[0, 2] * L0 + Hinv[1, 2] * L1 + Hinv[2, 2] * L2
+    nn = math.sqrt(l0 * l0 + l1 * l1)
+    return l0 / nn, l1 / nn, l2 / nn
+
+
 @njit(deps=DEPS)
 def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, prior, max_pixels,
-                  lut, wlut):
+                  lut, wlut, offsets):
     """One marker, one pass over its candidate pixels (cX, cY, cV, the first nc): classify them through the
     marker's ``group_table`` and H, fit the edges (at most ``max_pixels`` each), check them, solve H and the
     tone bias. cV are grey levels; lut, wlut (256,): the level each is fitted as and the square root of its
@@ -31,7 +43,10 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
     before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner covariance (4,2,2), the groups'
     (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
-    squared residuals (G,))."""
+    squared residuals (G,)). offsets (G,) in and out: each group's fitted line's distance from its line
+    through H, px (NaN: none), from the pass before, where the fit starts; on success, from this one through
+    the new H (a tone curve moves the fitted lines off the homography's by its bias: starting there saves
+    the fine pass a Levenberg-Marquardt step or two, 5 % of the refinement)."""
     min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
     G = 4 * (m - 1)
     fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior, np.zeros((G, N_BLUR), np.int64), np.zeros(G))
@@ -77,13 +92,11 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
             V[i], SW[i] = lut[code], wlut[code]
     P = np.zeros((ng, NP))
     for t in range(ng):
-        L0, L1, L2 = marker_line(gside[t], gk[t], m)
-        l0 = Hinv[0, 0] * L0 + Hinv[1, 0] * L1 + Hinv[2, 0] * L2
-        l1 = Hinv[0, 1] * L0 + Hinv[1, 1] * L1 + Hinv[2, 1] * L2
-        l2 = Hinv[0, 2] * L0 + Hinv[1, 2] * L1 + Hinv[2, 2] * L2
-        nn = math.sqrt(l0 * l0 + l1 * l1)
+        l0, l1, l2 = _image_line(Hinv, gside[t], gk[t], m)
         P[t, 0] = math.atan2(l1, l0)
-        P[t, 1] = -l2 / nn
+        P[t, 1] = -l2
+        if math.isfinite(offsets[gidx[t]]):
+            P[t, 1] += offsets[gidx[t]]
         pr = prior[gidx[t]]
         if math.isfinite(pr[0]):
             P[t, 2:] = pr
@@ -131,6 +144,11 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     Hn, bias, used, chi2, JtJ = homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H, 10, reject)
     if not (chi2 <= max_chi2):
         return fail
+    Hni = inv3(Hn)
+    for t in range(ng):
+        l0, l1, l2 = _image_line(Hni, gside[t], gk[t], m)
+        d = l0 * cen[t, 0] + l1 * cen[t, 1] + l2          # cen lies on the fitted line
+        offsets[gidx[t]] = d if abs(d) < 2.0 else math.nan
     if not tone_invariant:
         bias[:] = 0.0
     return True, Hn, bias, chi2, corner_covariance(Hn, JtJ, chi2, m), levels_out, pixels_out, cost_out
@@ -179,9 +197,10 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
         moved = np.inf
         noise = 0.0
         prior = priors[i].copy()
+        offsets = np.full(4 * (m - 1), np.nan)
         for p in range(caps.shape[0]):
             res = refine_marker(cX, cY, cV, cQ, nc, H, tables[w], m, mods[i], params, tone_invariant, blur_var, prior,
-                                caps[p], lut, wlut)
+                                caps[p], lut, wlut, offsets)
             passes[i] = p + 1
             if not res[0]:
                 moved = np.inf

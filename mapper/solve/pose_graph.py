@@ -10,7 +10,7 @@ import numpy as np
 
 from ramdesign.errors import UserError
 from ramdesign.geometry import marker_corners_local
-from ramdesign.transforms import T_from_rt, invert_T, nearest_rotation, transform_points
+from ramdesign.transforms import R_from_r, invert_T, nearest_rotation, transform_points
 
 from mapper.camera import Camera
 
@@ -45,8 +45,8 @@ def ippe_views(camera: Camera, frame: int, ids: np.ndarray, corners: np.ndarray,
         order = np.argsort(errs)
         best = order[0]
         ambiguous = n > 1 and errs[order[1]] < AMBIGUITY_RATIO * max(errs[best], 0.05)
-        T = T_from_rt(np.r_[np.ravel(rvecs[best]), np.ravel(tvecs[best])])
-        alt = T_from_rt(np.r_[np.ravel(rvecs[order[1]]), np.ravel(tvecs[order[1]])]) if n > 1 else None
+        T = _T(rvecs[best], tvecs[best])
+        alt = _T(rvecs[order[1]], tvecs[order[1]]) if n > 1 else None
         out.append(MarkerView(frame, int(mid), T, float(errs[best]), bool(ambiguous), alt))
     return out
 
@@ -213,4 +213,13 @@ def frame_pose(camera: Camera, ids: np.ndarray, corners: np.ndarray, marker_pose
     if not ok:
         return None
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, rvec, tvec)
-    return T_from_rt(np.r_[rvec.ravel(), tvec.ravel()])
+    return _T(rvec, tvec)
+
+
+def _T(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """(4,4) from OpenCV's (3,1) rvec and tvec (``T_from_rt`` without building the (6,) rt first: this runs
+    for every marker of every frame)."""
+    T = np.eye(4)
+    T[:3, :3] = R_from_r(rvec.reshape(3))
+    T[:3, 3] = tvec.reshape(3)
+    return T

@@ -1,0 +1,99 @@
+"""A frame's markers as their four corners make them, compiled (numba): the homographies from the corners,
+each marker's smallest module in the image, points of the marker planes into the image, and the image's grey
+levels at sub-pixel points.
+
+Why compiled: these run on every frame a handful of markers at a time, where numpy's cost is its calls, not
+its arithmetic: on the 450-frame webcam orbit they were 1.2 ms of Python a frame round the refinement kernel
+and the prediction of tracked markers (a batched 8 x 8 ``np.linalg.solve`` 87 us, the outlines and corners
+through the distortion model 0.23 ms, the code check's samples 0.5 ms), more than the ArUco detector's share.
+The numpy versions they replace are the oracles in ``tests/oracles.py`` (tested to agree to 1e-9 px).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mapper import small_linalg
+from mapper.camera import undistort_kernel
+from mapper.camera.undistort_kernel import distort_one
+from mapper.jit import njit
+from mapper.small_linalg import solve
+
+DEPS = (small_linalg, undistort_kernel)
+
+
+@njit(deps=DEPS)
+def homographies(src, dst, out):
+    """out (n,3,3) <- the homography (h33 = 1) mapping the four points src (4,2) onto each dst (n,4,2): the
+    eight equations of the four correspondences solved directly."""
+    A = np.empty((8, 8))
+    b = np.empty(8)
+    for i in range(dst.shape[0]):
+        A[:] = 0.0
+        for k in range(4):
+            u, v = src[k, 0], src[k, 1]
+            x, y = dst[i, k, 0], dst[i, k, 1]
+            A[2 * k, 0], A[2 * k, 1], A[2 * k, 2] = u, v, 1.0
+            A[2 * k, 6], A[2 * k, 7] = -u * x, -v * x
+            A[2 * k + 1, 3], A[2 * k + 1, 4], A[2 * k + 1, 5] = u, v, 1.0
+            A[2 * k + 1, 6], A[2 * k + 1, 7] = -u * y, -v * y
+            b[2 * k], b[2 * k + 1] = x, y
+        h = solve(A, b)
+        for j in range(8):
+            out[i, j // 3, j % 3] = h[j]
+        out[i, 2, 2] = 1.0
+
+
+@njit(deps=DEPS)
+def module_px(Hs, m, out):
+    """out (n,) <- the least singular value of each homography's Jacobian d(x, y)/d(u, v) at the marker's
+    centre (m/2, m/2): the smallest image size of one module. Closed form of a 2 x 2's singular values."""
+    c = 0.5 * m
+    for i in range(Hs.shape[0]):
+        H = Hs[i]
+        px = H[0, 0] * c + H[0, 1] * c + H[0, 2]
+        py = H[1, 0] * c + H[1, 1] * c + H[1, 2]
+        w = H[2, 0] * c + H[2, 1] * c + H[2, 2]
+        a = (H[0, 0] - px * H[2, 0] / w) / w
+        b = (H[0, 1] - px * H[2, 1] / w) / w
+        d = (H[1, 0] - py * H[2, 0] / w) / w
+        e = (H[1, 1] - py * H[2, 1] / w) / w
+        s = a * a + b * b + d * d + e * e           # sigma1^2 + sigma2^2
+        det = abs(a * e - b * d)                    # sigma1 sigma2
+        big = math.sqrt(max(0.5 * s + math.sqrt(max(0.25 * s * s - det * det, 0.0)), 0.0))
+        out[i] = det / big if big > 0.0 else 0.0
+
+
+@njit(deps=DEPS)
+def plane_points_px(Hs, points, scale, K, d, out):
+    """out (n,k,2) px <- the homogeneous marker points (k,3) through each homography Hs (n,3,3) (marker ->
+    undistorted normalised coordinates times ``scale``), then the distortion model d (14,) and K (3,3)."""
+    for i in range(Hs.shape[0]):
+        H = Hs[i]
+        for j in range(points.shape[0]):
+            u, v, t = points[j, 0], points[j, 1], points[j, 2]
+            q0 = H[0, 0] * u + H[0, 1] * v + H[0, 2] * t
+            q1 = H[1, 0] * u + H[1, 1] * v + H[1, 2] * t
+            q2 = H[2, 0] * u + H[2, 1] * v + H[2, 2] * t
+            x, y = q0 / q2 / scale, q1 / q2 / scale
+            xd, yd, _, _, _, _ = distort_one(x, y, d)
+            out[i, j, 0] = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+            out[i, j, 1] = K[1, 1] * yd + K[1, 2]
+
+
+@njit(deps=DEPS)
+def bilinear(gray, uv, out):
+    """out (n,k) <- the grey levels of gray (H,W) at the sub-pixel points uv (n,k,2) (pixel centres at integer
+    coordinates), interpolated bilinearly, the points clamped to the image."""
+    H, W = gray.shape
+    for i in range(uv.shape[0]):
+        for j in range(uv.shape[1]):
+            x = min(max(uv[i, j, 0], 0.0), W - 1.001)
+            y = min(max(uv[i, j, 1], 0.0), H - 1.001)
+            x0, y0 = int(x), int(y)
+            fx, fy = x - x0, y - y0
+            a = gray[y0, x0] * (1.0 - fx) + gray[y0, x0 + 1] * fx
+            b = gray[y0 + 1, x0] * (1.0 - fx) + gray[y0 + 1, x0 + 1] * fx
+            out[i, j] = a * (1.0 - fy) + b * fy
