@@ -91,9 +91,11 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
                "markers": {str(m): {"frames": len(v), "median_rms_px": float(np.median(v)) if v else None,
                                     "p95_rms_px": float(np.percentile(v, 95)) if v else None}
                            for m, v in stats.items()}}
-    if tracker.refiner is not None and tracker.refiner.tone is not None:
-        summary["tone_curve"] = tracker.refiner.tone.as_json()
-        summary["pixel_site_blur"] = tracker.refiner.site_blur.as_json()
+    ref = tracker.refiner
+    if ref is not None and ref.site_blur is not None:       # what the refiner measured of the camera, as map.json
+        summary["pixel_site_blur"] = ref.site_blur.as_json()
+    if ref is not None and ref.tone is not None:
+        summary["tone_curve"] = ref.tone.as_json()
     if not to_stdout:
         side = Path(out).with_suffix(".json")
         with staged_files([Path(out), side]) as (t_csv, t_json):

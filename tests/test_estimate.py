@@ -88,7 +88,8 @@ def test_tone_curve_option_measures_the_curve(stations, tmp_path):
     err = [np.linalg.norm([float(r["tx_m"]), float(r["ty_m"]), float(r["tz_m"])] - np.array(f["T_cam_ram"])[:3, 3])
            for r, f in zip(_rows(out), truth)]
     assert np.median(err) * 1000 < 0.3, np.median(err)
-    assert "tone_curve" not in json.loads((stations / "poses.json").read_text())      # off by default
+    plain = json.loads((stations / "poses.json").read_text())
+    assert "tone_curve" not in plain and plain["pixel_site_blur"]["edges"] > 0    # off by default; the sites' blur always
 
 
 def test_check_reports_stations_against_truth(stations, tmp_path):

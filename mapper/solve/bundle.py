@@ -134,14 +134,43 @@ def huber_weights(P: Problem, r: np.ndarray, delta: float) -> np.ndarray:
 
 @dataclass
 class Normal:
-    """The normal equations, frames eliminated: S (G,G), rhs (G,), plus what back-substitution needs."""
+    """The normal equations, frames eliminated: S (G,G), rhs (G,), plus what back-substitution needs: Uinv
+    (F,6,6), bf (F,6), and the frame-global coupling W held as each observation's block Wo (O,6,6) (its
+    marker's six unknowns by its frame's six; obs_f (O,) its frame, cols (O,6) its global columns, G for the
+    root's, which has none) and the intrinsics' blocks Wi (F,nI,6). Per observation, not as a dense
+    (F,G,6): a frame sees a few of the markers, so most of that is zero, and at 10000 frames it was 35 MiB
+    of the mapping's peak memory (Wo: 13 MiB)."""
 
     S: np.ndarray
     rhs: np.ndarray
     Uinv: np.ndarray
-    W: np.ndarray
     bf: np.ndarray
     cost: float
+    Wo: np.ndarray
+    obs_f: np.ndarray
+    cols: np.ndarray
+    Wi: np.ndarray
+
+    def coupling_T(self, dg: np.ndarray) -> np.ndarray:
+        """(F,6): W_f^T dg for every frame f, dg (G,) a step of the global unknowns."""
+        F, G, nI = len(self.bf), len(dg), self.Wi.shape[1]
+        per_obs = np.einsum("oaj,oa->oj", self.Wo, np.append(dg, 0.0)[self.cols])
+        out = np.zeros((F, 6))
+        _add_at(out, self.obs_f[:, None] * 6 + np.arange(6), per_obs)
+        if nI:
+            out += np.einsum("fkj,k->fj", self.Wi, dg[G - nI:])
+        return out
+
+    def coupling(self, x: np.ndarray) -> np.ndarray:
+        """(F,G): W_f x_f for every frame f, x (F,6) per frame."""
+        F, G, nI = len(self.bf), len(self.S), self.Wi.shape[1]
+        per_obs = np.einsum("oaj,oj->oa", self.Wo, x[self.obs_f])
+        out = np.zeros((F, G + 1))
+        _add_at(out, self.obs_f[:, None] * (G + 1) + self.cols, per_obs)
+        out = out[:, :G]
+        if nI:
+            out[:, G - nI:] += np.einsum("fkj,fj->fk", self.Wi, x)
+        return out
 
 
 def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
@@ -159,7 +188,7 @@ def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
 
 
 OBS_CHUNK = 4096     # observations whose Jacobians are held at once (about 4.6 KB each with their products)
-FRAME_CHUNK = 1024   # frames whose W U^-1 blocks are held at once (a copy of W would be 35 MB at 10000 frames)
+FRAME_CHUNK = 1024   # frames whose dense W and W U^-1 blocks are held at once (all of W: 35 MB at 10000 frames)
 
 
 def _gram(A: np.ndarray, a: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -191,16 +220,17 @@ def _add_at(A: np.ndarray, flat: np.ndarray, values: np.ndarray) -> None:
 def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
     """The Schur-reduced normal equations, accumulated over chunks of OBS_CHUNK observations so that
     memory does not grow with the video beyond the frames' own blocks (10000 frames: 220 MiB less)."""
-    F = len(P.R_f)
+    F, O = len(P.R_f), len(P.obs_f)
     cols_all, G, nI = global_columns(P)
     ic = np.arange(G - nI, G)
     U = np.zeros((F, 6, 6))
     bf = np.zeros((F, 6))
     V = np.zeros((G + 1, G + 1))
     bg = np.zeros(G + 1)
-    W = np.zeros((F, G + 1, 6))                                # frame-global coupling, transposed
+    Wo = np.empty((O, 6, 6))                                   # each observation's marker-frame block
+    Wi = np.zeros((F, nI, 6))                                  # the intrinsics-frame blocks
     cost = 0.0
-    for o0 in range(0, len(P.obs_f), OBS_CHUNK):
+    for o0 in range(0, O, OBS_CHUNK):
         sl = slice(o0, o0 + OBS_CHUNK)
         Q = _rows(P, sl)
         r, Jf, Jm, Ji = corner_residuals(Q)
@@ -211,26 +241,34 @@ def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
         _add_at(bf, obs_f[:, None] * 6 + np.arange(6), _score(Jf, wr))
         _add_at(V, cols[:, :, None] * (G + 1) + cols[:, None, :], _gram(Jm, a, Jm))
         _add_at(bg, cols, _score(Jm, wr))
-        np.add.at(W, (obs_f[:, None], cols), _gram(Jm, a, Jf))
+        Wo[sl] = _gram(Jm, a, Jf)
         if nI:
             V[np.ix_(ic, ic)] += _gram(Ji, a, Ji).sum(axis=0)
             Vmi = _gram(Jm, a, Ji)                             # (O,6,9)
             np.add.at(V, (cols[:, :, None], ic[None, None, :]), Vmi)
             np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
             bg[ic] += _score(Ji, wr).sum(axis=0)
-            np.add.at(W, (obs_f[:, None], ic[None, :]), _gram(Ji, a, Jf))
+            _add_at(Wi, obs_f[:, None] * (nI * 6) + np.arange(nI * 6), _gram(Ji, a, Jf))
         cost += float(np.sum(a[..., None] * r * r))
-    V, bg, W = V[:G, :G], bg[:G], W[:, :G, :]
+    V, bg = V[:G, :G], bg[:G]
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)
     Vd = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
     S, rhs = Vd, bg.copy()
-    for f0 in range(0, F, FRAME_CHUNK):          # W U^-1 W^T over frames as products of (G, 6 k) blocks
+    order = np.argsort(P.obs_f, kind="stable")                 # each frame chunk's observations
+    bounds = np.searchsorted(P.obs_f[order], np.arange(0, F + FRAME_CHUNK, FRAME_CHUNK))
+    for c, f0 in enumerate(range(0, F, FRAME_CHUNK)):          # W U^-1 W^T as products of (G, 6 k) blocks
         fs = slice(f0, f0 + FRAME_CHUNK)
-        WU = np.matmul(W[fs], Uinv[fs]).transpose(1, 0, 2).reshape(G, -1)
-        S -= WU @ W[fs].transpose(1, 0, 2).reshape(G, -1).T
+        sel = order[bounds[c]:bounds[c + 1]]
+        Wc = np.zeros((len(U[fs]), G + 1, 6))                  # the chunk's W, dense
+        np.add.at(Wc, (P.obs_f[sel, None] - f0, cols_all[sel]), Wo[sel])
+        Wc = Wc[:, :G, :]
+        if nI:
+            Wc[:, ic, :] += Wi[fs]
+        WU = np.matmul(Wc, Uinv[fs]).transpose(1, 0, 2).reshape(G, -1)
+        S -= WU @ Wc.transpose(1, 0, 2).reshape(G, -1).T
         rhs -= WU @ bf[fs].ravel()
-    return Normal(S, rhs, Uinv, W, bf, cost)
+    return Normal(S, rhs, Uinv, bf, cost, Wo, P.obs_f, cols_all, Wi)
 
 
 def weighted_cost(P: Problem, w: np.ndarray) -> float:
@@ -250,14 +288,14 @@ def solve(P: Problem, *, delta_px: float = 1.0, iterations: int = 50, tol: float
     w = huber_weights(P, r, delta_px)
     history = []
     for it in range(iterations):
-        ne = None                 # let the last iteration's blocks go first (2 x 35 MiB at 10000 frames)
+        ne = None                 # let the last iteration's blocks go first (2 x 16 MiB at 10000 frames)
         ne = normal_equations(P, w, lam)
         try:
             dg = -np.linalg.solve(ne.S, ne.rhs)
         except np.linalg.LinAlgError:
             lam *= 10
             continue
-        df = -np.einsum("fij,fj->fi", ne.Uinv, ne.bf + np.einsum("fgi,g->fi", ne.W, dg))
+        df = -np.einsum("fij,fj->fi", ne.Uinv, ne.bf + ne.coupling_T(dg))
         M = len(P.R_m)
         dm = np.zeros((M, 6))
         others = [m for m in range(M) if m != P.root]
@@ -312,7 +350,7 @@ def cluster_covariance(P: Problem, w: np.ndarray, clusters: np.ndarray) -> np.nd
         if nI:
             np.add.at(bgf, (Q.obs_f[:, None], np.arange(G - nI, G)[None, :]), _score(Ji, wr))
     bgf = bgf[:, :G]
-    s_f = bgf - np.matmul(ne.W, np.matmul(ne.Uinv, ne.bf[:, :, None]))[..., 0]     # reduced score per frame
+    s_f = bgf - ne.coupling(np.matmul(ne.Uinv, ne.bf[:, :, None])[..., 0])      # reduced score per frame
     labels = np.unique(clusters)
     s_c = np.array([s_f[clusters == c].sum(axis=0) for c in labels])
     C = len(labels)
