@@ -34,7 +34,7 @@ def _image_line(Hinv, side, k, m):
 
 @njit(deps=DEPS)
 def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, prior, max_pixels,
-                  lut, wlut, offsets):
+                  lut, wlut):
     """One marker, one pass over its candidate pixels (cX, cY, cV, the first nc): classify them through the
     marker's ``group_table`` and H, fit the edges (at most ``max_pixels`` each), check them, solve H and the
     tone bias. cV are grey levels; lut, wlut (256,): the level each is fitted as and the square root of its
@@ -43,10 +43,10 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
     before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner covariance (4,2,2), the groups'
     (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
-    squared residuals (G,)). offsets (G,) in and out: each group's fitted line's distance from its line
-    through H, px (NaN: none), from the pass before, where the fit starts; on success, from this one through
-    the new H (a tone curve moves the fitted lines off the homography's by its bias: starting there saves
-    the fine pass a Levenberg-Marquardt step or two, 5 % of the refinement)."""
+    squared residuals (G,)). Each edge's line starts where H puts it, every pass: starting it at its offset
+    from H's line in the pass before saved 4 % of the refinement, but moved real webcams' sharp edges (their
+    fit's minimum is shallow across a pixel) by 50-400 ppm of perimeter with no gain against the board's
+    saddle points (``bench_real.py``), so it was not kept."""
     min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
     G = 4 * (m - 1)
     fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior, np.zeros((G, N_BLUR), np.int64), np.zeros(G))
@@ -95,8 +95,6 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
         l0, l1, l2 = _image_line(Hinv, gside[t], gk[t], m)
         P[t, 0] = math.atan2(l1, l0)
         P[t, 1] = -l2
-        if math.isfinite(offsets[gidx[t]]):
-            P[t, 1] += offsets[gidx[t]]
         pr = prior[gidx[t]]
         if math.isfinite(pr[0]):
             P[t, 2:] = pr
@@ -144,11 +142,6 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     Hn, bias, used, chi2, JtJ = homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H, 10, reject)
     if not (chi2 <= max_chi2):
         return fail
-    Hni = inv3(Hn)
-    for t in range(ng):
-        l0, l1, l2 = _image_line(Hni, gside[t], gk[t], m)
-        d = l0 * cen[t, 0] + l1 * cen[t, 1] + l2          # cen lies on the fitted line
-        offsets[gidx[t]] = d if abs(d) < 2.0 else math.nan
     if not tone_invariant:
         bias[:] = 0.0
     return True, Hn, bias, chi2, corner_covariance(Hn, JtJ, chi2, m), levels_out, pixels_out, cost_out
@@ -197,10 +190,9 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
         moved = np.inf
         noise = 0.0
         prior = priors[i].copy()
-        offsets = np.full(4 * (m - 1), np.nan)
         for p in range(caps.shape[0]):
             res = refine_marker(cX, cY, cV, cQ, nc, H, tables[w], m, mods[i], params, tone_invariant, blur_var, prior,
-                                caps[p], lut, wlut, offsets)
+                                caps[p], lut, wlut)
             passes[i] = p + 1
             if not res[0]:
                 moved = np.inf
