@@ -105,8 +105,10 @@ def select_frames(dets: list[FrameDetections], cfg: MapperConfig):
     return kept
 
 
-INIT_FRAMES_MOST = 2000      # frames the initial map is built from, at most: it only has to start the bundle
-                             # adjustment, and its 50 000 marker views at 10000 frames were 30 MiB
+INIT_FRAMES_MOST = 500       # frames the initial map is built from, at most: it only has to start the bundle
+                             # adjustment (the 2000-frame orbit's map is the same to 1e-13 mm from 500 as from all
+                             # 1855, and its initial map takes 0.15 s instead of 0.48 s); at 10000 frames the
+                             # marker views of 2000 were 30 MiB
 
 
 def initial_frames(frames: list, most: int = INIT_FRAMES_MOST) -> list:
