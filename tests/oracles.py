@@ -234,3 +234,28 @@ def bilinear(gray, uv):
     a = g[y0, x0] * (1 - fx) + g[y0, x0 + 1] * fx
     b = g[y0 + 1, x0] * (1 - fx) + g[y0 + 1, x0 + 1] * fx
     return a * (1 - fy) + b * fy
+
+
+def prepare(camera, corners, m, grow_modules, grow_px, min_module_px, width, height):
+    """``marker_kernel.prepare`` in numpy: (Hs, mods, boxes, reason) of markers' corners (n,4,2) px."""
+    n = len(corners)
+    fx = camera.K[0, 0]
+    cu = undistort_pixels(camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx
+    ok = np.isfinite(cu).all(axis=(1, 2))
+    Hs = np.tile(np.eye(3), (n, 1, 1))
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]) * m
+    if ok.any():
+        Hs[ok] = homographies(square, cu[ok])
+    mods = np.where(ok, module_px(Hs, m), 0.0)
+    sides = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2)
+    grow = grow_modules * sides.max(axis=1) / m + grow_px
+    lo, hi = corners.min(axis=1) - grow[:, None], corners.max(axis=1) + grow[:, None]
+    small = ~(mods >= min_module_px)
+    border = ~small & ~((lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] <= width - 1) & (hi[:, 1] <= height - 1))
+    reason = np.zeros(n, np.int64)
+    reason[small], reason[border] = 1, 2
+    keep = reason == 0
+    boxes = np.zeros((n, 4), np.int64)
+    boxes[keep] = np.stack([np.floor(lo[keep, 0]), np.ceil(hi[keep, 0]) + 1, np.floor(lo[keep, 1]),
+                            np.ceil(hi[keep, 1]) + 1], axis=1).astype(np.int64)
+    return Hs, mods, boxes, reason

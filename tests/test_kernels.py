@@ -257,6 +257,16 @@ def test_marker_geometry_matches_the_oracles(rng):
     fx = cam.K[0, 0]
     np.testing.assert_allclose(corners.marker_points_px(cam, Hs, pts, fx), oracles.plane_points_px(cam, Hs, pts, fx),
                                atol=1e-9)
+    # the refinement's start: a small marker, one cut by the border and one whose corners do not undistort
+    starts = np.concatenate([dst, dst[:1] * 0.04 + 20, dst[:1] - 190, np.full((1, 4, 2), 1e4)])
+    Hk, mk, bk = np.empty((len(starts), 3, 3)), np.empty(len(starts)), np.empty((len(starts), 4), np.int64)
+    rk = marker_kernel.prepare(starts, cam.K, cam.dist14, 8.0, 1.0, 3.0, 2.5, cam.width, cam.height, Hk, mk, bk)
+    Ho, mo, bo, ro = oracles.prepare(cam, starts, 8, 1.0, 3.0, 2.5, cam.width, cam.height)
+    np.testing.assert_array_equal(rk, ro)
+    assert set(rk.tolist()) == {0, 1, 2}
+    np.testing.assert_array_equal(bk[rk == 0], bo[ro == 0])
+    np.testing.assert_allclose(Hk, Ho, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(mk, mo, rtol=1e-10)
     gray = rng.integers(0, 256, (40, 60)).astype(np.uint8)
     uv = rng.uniform(-3, 63, (5, 7, 2))
     out = np.empty((5, 7))

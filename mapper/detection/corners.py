@@ -41,7 +41,7 @@ from ramdesign.dictionaries import MarkerDictionary
 from ramdesign.marker_image import marker_cells
 
 from mapper.camera import Camera
-from mapper.camera.rays import LazyRays, RayMap, undistort_pixels
+from mapper.camera.rays import LazyRays, RayMap
 from mapper.detection import edge_groups, edgefit_kernel, marker_kernel, refine_kernel
 
 if TYPE_CHECKING:
@@ -77,7 +77,7 @@ SIGMA_FLOOR_PX = 0.015      # added (per axis, in quadrature) to every refined c
                              # of webcam corners at 2 sigma, 95 % with the floor (the linear sensor: 95 -> 99.6 %)
 DETECTOR_SIGMA_PX = 0.3      # the noise of a detector's (OpenCV's sub-pixel) corners, for markers not refined:
                              # they are 0.2-0.6 px off on a linear sensor, more through a tone curve
-REASON_SMALL, REASON_BORDER, REASON_FIT = 1, 2, 3
+REASON_SMALL, REASON_BORDER, REASON_FIT = 1, 2, 3     # the first two as marker_kernel.prepare returns them
 REASONS = {REASON_SMALL: f"modules under {MIN_MODULE_PX:g} px", REASON_BORDER: "cut by the image border",
            REASON_FIT: "edges that would not fit one marker: blur, glare, occlusion, a grazing view"}
 
@@ -205,32 +205,24 @@ class EdgeRefiner:
         corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
         n = len(corners)
         m = self.dictionary.modules
-        reason = np.zeros(n, np.int64)
         G = 4 * (m - 1)
         priors = np.full((n, G, edgefit_kernel.NP - 2), np.nan)
         site_pixels = np.zeros((n, G, edge_groups.N_BLUR), np.int64)
         edge_rss = np.zeros((n, G))
         if n == 0:
             return Refinement(corners, np.zeros(0, bool), np.zeros((0, 4, 2, 2)), np.zeros((0, 4)), np.zeros(0),
-                              np.zeros(0, np.int64), reason, np.zeros(0), priors[..., 2:], site_pixels, edge_rss)
+                              np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), priors[..., 2:],
+                              site_pixels, edge_rss)
         fx = float(self.camera.K[0, 0])
         H, W = gray.shape[:2]
-        cu = undistort_pixels(self.camera, corners.reshape(-1, 2)).reshape(n, 4, 2) * fx
-        ok = np.isfinite(cu).all(axis=(1, 2))
-        Hs = np.tile(np.eye(3), (n, 1, 1))
-        Hs[ok] = homographies(UNIT_SQUARE * m, cu[ok])
-        # the module's smallest size in the image: a marker seen edge-on has long sides and a thin width
-        mods = np.where(ok, module_px(Hs, m), 0.0)
-        sides = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2)
-        grow = (HALF_WINDOW_MODULES + WIDE_MODULES + 0.25) * sides.max(axis=1) / m + 3.0  # windows; a start off
-        lo, hi = corners.min(axis=1) - grow[:, None], corners.max(axis=1) + grow[:, None]
-        small = ~(mods >= MIN_MODULE_PX)
-        border = ~small & ~((lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] <= W - 1) & (hi[:, 1] <= H - 1))
-        reason[small], reason[border] = REASON_SMALL, REASON_BORDER
-        ok &= ~small & ~border
-        boxes = np.zeros((n, 4), np.int64)
-        boxes[ok] = np.stack([np.floor(lo[ok, 0]), np.ceil(hi[ok, 0]) + 1, np.floor(lo[ok, 1]),
-                              np.ceil(hi[ok, 1]) + 1], axis=1).astype(np.int64)
+        # each marker's homography (marker modules -> undistorted px x fx), its smallest module in the image
+        # (a marker seen edge-on has long sides and a thin width) and the box its windows can reach (a start a
+        # pixel off included), or why it is not refined: small, or cut by the image border
+        Hs, mods, boxes = np.empty((n, 3, 3)), np.empty(n), np.empty((n, 4), np.int64)
+        reason = marker_kernel.prepare(corners, self.camera.K, self.camera.dist14, float(m),
+                                       HALF_WINDOW_MODULES + WIDE_MODULES + 0.25, 3.0, MIN_MODULE_PX, W, H, Hs,
+                                       mods, boxes)
+        ok = reason == 0
         out = corners.copy()
         bias, chi2, cov = np.zeros((n, 4)), np.zeros(n), np.zeros((n, 4, 2, 2))
         passes = np.zeros(n, np.int64)

@@ -24,6 +24,25 @@ from mapper.small_linalg import solve
 DEPS = (small_linalg, undistort_kernel)
 
 
+@njit(inline="always", deps=DEPS)
+def _homography(src, dst, A, b, out):
+    """out (3,3) <- the homography (h33 = 1) mapping the four points src (4,2) onto dst (4,2); A (8,8), b (8,)
+    scratch."""
+    A[:] = 0.0
+    for k in range(4):
+        u, v = src[k, 0], src[k, 1]
+        x, y = dst[k, 0], dst[k, 1]
+        A[2 * k, 0], A[2 * k, 1], A[2 * k, 2] = u, v, 1.0
+        A[2 * k, 6], A[2 * k, 7] = -u * x, -v * x
+        A[2 * k + 1, 3], A[2 * k + 1, 4], A[2 * k + 1, 5] = u, v, 1.0
+        A[2 * k + 1, 6], A[2 * k + 1, 7] = -u * y, -v * y
+        b[2 * k], b[2 * k + 1] = x, y
+    h = solve(A, b)
+    for j in range(8):
+        out[j // 3, j % 3] = h[j]
+    out[2, 2] = 1.0
+
+
 @njit(deps=DEPS)
 def homographies(src, dst, out):
     """out (n,3,3) <- the homography (h33 = 1) mapping the four points src (4,2) onto each dst (n,4,2): the
@@ -31,39 +50,86 @@ def homographies(src, dst, out):
     A = np.empty((8, 8))
     b = np.empty(8)
     for i in range(dst.shape[0]):
-        A[:] = 0.0
-        for k in range(4):
-            u, v = src[k, 0], src[k, 1]
-            x, y = dst[i, k, 0], dst[i, k, 1]
-            A[2 * k, 0], A[2 * k, 1], A[2 * k, 2] = u, v, 1.0
-            A[2 * k, 6], A[2 * k, 7] = -u * x, -v * x
-            A[2 * k + 1, 3], A[2 * k + 1, 4], A[2 * k + 1, 5] = u, v, 1.0
-            A[2 * k + 1, 6], A[2 * k + 1, 7] = -u * y, -v * y
-            b[2 * k], b[2 * k + 1] = x, y
-        h = solve(A, b)
-        for j in range(8):
-            out[i, j // 3, j % 3] = h[j]
-        out[i, 2, 2] = 1.0
+        _homography(src, dst[i], A, b, out[i])
+
+
+@njit(inline="always", deps=DEPS)
+def _module_px(H, m):
+    """The least singular value of H's Jacobian d(x, y)/d(u, v) at the marker's centre (m/2, m/2): the
+    smallest image size of one module. Closed form of a 2 x 2's singular values."""
+    c = 0.5 * m
+    px = H[0, 0] * c + H[0, 1] * c + H[0, 2]
+    py = H[1, 0] * c + H[1, 1] * c + H[1, 2]
+    w = H[2, 0] * c + H[2, 1] * c + H[2, 2]
+    a = (H[0, 0] - px * H[2, 0] / w) / w
+    b = (H[0, 1] - px * H[2, 1] / w) / w
+    d = (H[1, 0] - py * H[2, 0] / w) / w
+    e = (H[1, 1] - py * H[2, 1] / w) / w
+    s = a * a + b * b + d * d + e * e           # sigma1^2 + sigma2^2
+    det = abs(a * e - b * d)                    # sigma1 sigma2
+    big = math.sqrt(max(0.5 * s + math.sqrt(max(0.25 * s * s - det * det, 0.0)), 0.0))
+    return det / big if big > 0.0 else 0.0
 
 
 @njit(deps=DEPS)
 def module_px(Hs, m, out):
-    """out (n,) <- the least singular value of each homography's Jacobian d(x, y)/d(u, v) at the marker's
-    centre (m/2, m/2): the smallest image size of one module. Closed form of a 2 x 2's singular values."""
-    c = 0.5 * m
+    """out (n,) <- ``_module_px`` of each homography Hs (n,3,3)."""
     for i in range(Hs.shape[0]):
-        H = Hs[i]
-        px = H[0, 0] * c + H[0, 1] * c + H[0, 2]
-        py = H[1, 0] * c + H[1, 1] * c + H[1, 2]
-        w = H[2, 0] * c + H[2, 1] * c + H[2, 2]
-        a = (H[0, 0] - px * H[2, 0] / w) / w
-        b = (H[0, 1] - px * H[2, 1] / w) / w
-        d = (H[1, 0] - py * H[2, 0] / w) / w
-        e = (H[1, 1] - py * H[2, 1] / w) / w
-        s = a * a + b * b + d * d + e * e           # sigma1^2 + sigma2^2
-        det = abs(a * e - b * d)                    # sigma1 sigma2
-        big = math.sqrt(max(0.5 * s + math.sqrt(max(0.25 * s * s - det * det, 0.0)), 0.0))
-        out[i] = det / big if big > 0.0 else 0.0
+        out[i] = _module_px(Hs[i], m)
+
+
+@njit(deps=DEPS)
+def prepare(corners, K, d, m, grow_modules, grow_px, min_module_px, width, height, Hs, mods, boxes):
+    """Each marker's start for the refinement from its corners (n,4,2) px, as ``EdgeRefiner.measure`` needs
+    it: Hs (n,3,3) <- the homography from the marker's modules to undistorted px x fx (identity where the
+    corners do not undistort), mods (n,) <- its smallest module (``_module_px``; 0 there), boxes (n,4) <- the
+    pixel box (x0, x1, y0, y1, end-exclusive) its windows can reach: the corners' box grown by grow_modules
+    of its longest side's module plus grow_px. Returns reason (n,): 0 to refine, 1 modules under
+    min_module_px, 2 a box cut by the image border."""
+    n = corners.shape[0]
+    reason = np.zeros(n, np.int64)
+    src = np.empty((4, 2))
+    for k in range(4):
+        src[k, 0] = m * (1.0 if k == 1 or k == 2 else 0.0)
+        src[k, 1] = m * (1.0 if k >= 2 else 0.0)
+    xy_d, xy, cu = np.empty((4, 2)), np.empty((4, 2)), np.empty((4, 2))
+    A, b = np.empty((8, 8)), np.empty(8)
+    fx = K[0, 0]
+    for i in range(n):
+        for k in range(4):                              # pixels -> distorted normalised coordinates
+            yd = (corners[i, k, 1] - K[1, 2]) / K[1, 1]
+            xy_d[k, 0] = (corners[i, k, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+            xy_d[k, 1] = yd
+        undistort_kernel.undistort_kernel(xy_d, d, 30, 1e-14, xy)
+        finite = True
+        for k in range(4):
+            cu[k, 0], cu[k, 1] = xy[k, 0] * fx, xy[k, 1] * fx
+            finite = finite and math.isfinite(cu[k, 0]) and math.isfinite(cu[k, 1])
+        Hs[i] = 0.0
+        Hs[i, 0, 0] = Hs[i, 1, 1] = Hs[i, 2, 2] = 1.0
+        mods[i] = 0.0
+        if finite:
+            _homography(src, cu, A, b, Hs[i])
+            mods[i] = _module_px(Hs[i], m)
+        side = 0.0
+        for k in range(4):
+            side = max(side, math.hypot(corners[i, (k + 1) % 4, 0] - corners[i, k, 0],
+                                        corners[i, (k + 1) % 4, 1] - corners[i, k, 1]))
+        grow = grow_modules * side / m + grow_px
+        lx, ly, hx, hy = np.inf, np.inf, -np.inf, -np.inf
+        for k in range(4):
+            lx, ly = min(lx, corners[i, k, 0]), min(ly, corners[i, k, 1])
+            hx, hy = max(hx, corners[i, k, 0]), max(hy, corners[i, k, 1])
+        lx, ly, hx, hy = lx - grow, ly - grow, hx + grow, hy + grow
+        boxes[i] = 0
+        if not (mods[i] >= min_module_px):
+            reason[i] = 1
+        elif not (lx >= 0 and ly >= 0 and hx <= width - 1 and hy <= height - 1):
+            reason[i] = 2
+        else:
+            boxes[i, 0], boxes[i, 1] = int(math.floor(lx)), int(math.ceil(hx)) + 1
+            boxes[i, 2], boxes[i, 3] = int(math.floor(ly)), int(math.ceil(hy)) + 1
+    return reason
 
 
 @njit(deps=DEPS)
