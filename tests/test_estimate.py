@@ -89,7 +89,8 @@ def test_tone_curve_option_measures_the_curve(stations, tmp_path):
            for r, f in zip(_rows(out), truth)]
     assert np.median(err) * 1000 < 0.3, np.median(err)
     plain = json.loads((stations / "poses.json").read_text())
-    assert "tone_curve" not in plain and plain["pixel_site_blur"]["edges"] > 0    # off by default; the sites' blur always
+    # the tone curve off by default; the sites' blur always reported
+    assert "tone_curve" not in plain and plain["pixel_site_blur"]["edges"] > 0
 
 
 def test_check_reports_stations_against_truth(stations, tmp_path):

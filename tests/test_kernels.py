@@ -252,7 +252,6 @@ def test_marker_geometry_matches_the_oracles(rng):
     np.testing.assert_allclose(Hs, oracles.homographies(square, dst), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(np.einsum("nij,kj->nki", Hs, np.c_[square, np.ones(4)])[..., :2]
                                / np.einsum("nij,kj->nki", Hs, np.c_[square, np.ones(4)])[..., 2:], dst, atol=1e-9)
-    np.testing.assert_allclose(corners.module_px(Hs, 8), oracles.module_px(Hs, 8), rtol=1e-10)
     pts = np.c_[rng.uniform(-1, 9, (30, 2)), np.ones(30)]
     fx = cam.K[0, 0]
     np.testing.assert_allclose(corners.marker_points_px(cam, Hs, pts, fx), oracles.plane_points_px(cam, Hs, pts, fx),
@@ -260,7 +259,8 @@ def test_marker_geometry_matches_the_oracles(rng):
     # the refinement's start: a small marker, one cut by the border and one whose corners do not undistort
     starts = np.concatenate([dst, dst[:1] * 0.04 + 20, dst[:1] - 190, np.full((1, 4, 2), 1e4)])
     Hk, mk, bk = np.empty((len(starts), 3, 3)), np.empty(len(starts)), np.empty((len(starts), 4), np.int64)
-    rk = marker_kernel.prepare(starts, cam.K, cam.dist14, 8.0, 1.0, 3.0, 2.5, cam.width, cam.height, Hk, mk, bk)
+    rk = marker_kernel.prepare(starts, corners.UNIT_SQUARE * 8, cam.K, cam.dist14, 8.0, 1.0, 3.0, 2.5, cam.width,
+                               cam.height, Hk, mk, bk)
     Ho, mo, bo, ro = oracles.prepare(cam, starts, 8, 1.0, 3.0, 2.5, cam.width, cam.height)
     np.testing.assert_array_equal(rk, ro)
     assert set(rk.tolist()) == {0, 1, 2}
@@ -286,7 +286,7 @@ def test_kernel_loading_uses_the_signatures_of_a_real_refinement(frame):
     ref.measure(img, ids, np.array([truth[i] for i in ids]))
     codes.codes_match_px(img, np.array([truth[ids[0]]]), np.zeros((1, 4), bool))
     kernels = [refine_kernel.refine_frame, undistort_kernel.undistort_kernel, edge_groups.group_table,
-               edge_groups.group_areas, marker_kernel.homographies, marker_kernel.module_px,
+               edge_groups.group_areas, marker_kernel.homographies, marker_kernel.prepare,
                marker_kernel.plane_points_px, marker_kernel.bilinear]
     before = [list(k.signatures) for k in kernels]
     assert all(before)

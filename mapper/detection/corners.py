@@ -219,7 +219,7 @@ class EdgeRefiner:
         # (a marker seen edge-on has long sides and a thin width) and the box its windows can reach (a start a
         # pixel off included), or why it is not refined: small, or cut by the image border
         Hs, mods, boxes = np.empty((n, 3, 3)), np.empty(n), np.empty((n, 4), np.int64)
-        reason = marker_kernel.prepare(corners, self.camera.K, self.camera.dist14, float(m),
+        reason = marker_kernel.prepare(corners, UNIT_SQUARE * m, self.camera.K, self.camera.dist14, float(m),
                                        HALF_WINDOW_MODULES + WIDE_MODULES + 0.25, 3.0, MIN_MODULE_PX, W, H, Hs,
                                        mods, boxes)
         ok = reason == 0
@@ -344,15 +344,6 @@ def _outline_points(m: int) -> np.ndarray:
 def _corner_points(m: int) -> np.ndarray:
     """(4,3) homogeneous marker corners TL TR BR BL of an m-module marker."""
     return np.c_[UNIT_SQUARE * m, np.ones(4)]
-
-
-def module_px(Hs: np.ndarray, m: int) -> np.ndarray:
-    """(n,) the smallest image size of one module, px: the least singular value of each homography's
-    Jacobian d(x, y)/d(u, v) at the marker's centre (marker modules -> undistorted px)."""
-    Hs = np.ascontiguousarray(Hs, float).reshape(-1, 3, 3)
-    out = np.empty(len(Hs))
-    marker_kernel.module_px(Hs, float(m), out)
-    return out
 
 
 def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:

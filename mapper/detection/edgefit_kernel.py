@@ -51,8 +51,8 @@ def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
     classes' blurs are tied: sigma_c^2 = sigma^2 + n' V_c n, V_c = [[Vxx, Vxy], [Vxy, Vyy]] from blur_var[c]
     and n the edge's normal, and q[5:] stay put; with an empty blur_var each class has its own sigma_c =
     exp(q[4 + c]). Each pixel's residual and Jacobian row are scaled by sw[i], the square root of its weight
-    (a tone curve undone stretches the noise of some levels: ``tone_curve``). Written with scalar accumulators, one loop per class, so the loops vectorise (the
-    refiner spends most of its time here)."""
+    (a tone curve undone stretches the noise of some levels: ``tone_curve``). Written with scalar
+    accumulators, one loop per class, so the loops vectorise (the refiner spends most of its time here)."""
     c, s = math.cos(q[0]), math.sin(q[0])
     rho, a0, b0 = q[1], q[2], q[3]
     tied = blur_var.shape[0] == N_BLUR
@@ -173,9 +173,9 @@ def settled(step):
 @njit(deps=(edge_groups,))
 def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var):
     """Per edge group k: Levenberg-Marquardt from P[k] (NP parameters, updated in place), its pixels of
-    blur class c at starts[k, c]..+counts[k, c], weighted by sw^2 (``normal_equations``). Each trial point is visited once, for its cost and its
-    normal equations together (kept when the step is taken). Returns the costs; the normal matrices at the
-    solutions go to A_out (n,NP,NP)."""
+    blur class c at starts[k, c]..+counts[k, c], weighted by sw^2 (``normal_equations``). Each trial point
+    is visited once, for its cost and its normal equations together (kept when the step is taken). Returns
+    the costs; the normal matrices at the solutions go to A_out (n,NP,NP)."""
     n = P.shape[0]
     cost_out = np.zeros(n)
     A, g = np.zeros((NP, NP)), np.zeros(NP)

@@ -1,5 +1,6 @@
-"""A frame's markers as their four corners make them, compiled (numba): the homographies from the corners,
-each marker's smallest module in the image, points of the marker planes into the image, and the image's grey
+"""A frame's markers as their four corners make them, compiled (numba): each marker's start for the
+refinement (``prepare``: its homography from the corners, its smallest module in the image, the box its
+windows reach), homographies from corners, points of the marker planes into the image, and the image's grey
 levels at sub-pixel points.
 
 Why compiled: these run on every frame a handful of markers at a time, where numpy's cost is its calls, not
@@ -72,26 +73,16 @@ def _module_px(H, m):
 
 
 @njit(deps=DEPS)
-def module_px(Hs, m, out):
-    """out (n,) <- ``_module_px`` of each homography Hs (n,3,3)."""
-    for i in range(Hs.shape[0]):
-        out[i] = _module_px(Hs[i], m)
-
-
-@njit(deps=DEPS)
-def prepare(corners, K, d, m, grow_modules, grow_px, min_module_px, width, height, Hs, mods, boxes):
+def prepare(corners, square, K, d, m, grow_modules, grow_px, min_module_px, width, height, Hs, mods, boxes):
     """Each marker's start for the refinement from its corners (n,4,2) px, as ``EdgeRefiner.measure`` needs
-    it: Hs (n,3,3) <- the homography from the marker's modules to undistorted px x fx (identity where the
+    it: Hs (n,3,3) <- the homography from the marker's modules (its corners ``square`` (4,2), TL TR BR BL of
+    an m-module marker) to undistorted px x fx (identity where the
     corners do not undistort), mods (n,) <- its smallest module (``_module_px``; 0 there), boxes (n,4) <- the
     pixel box (x0, x1, y0, y1, end-exclusive) its windows can reach: the corners' box grown by grow_modules
     of its longest side's module plus grow_px. Returns reason (n,): 0 to refine, 1 modules under
     min_module_px, 2 a box cut by the image border."""
     n = corners.shape[0]
     reason = np.zeros(n, np.int64)
-    src = np.empty((4, 2))
-    for k in range(4):
-        src[k, 0] = m * (1.0 if k == 1 or k == 2 else 0.0)
-        src[k, 1] = m * (1.0 if k >= 2 else 0.0)
     xy_d, xy, cu = np.empty((4, 2)), np.empty((4, 2)), np.empty((4, 2))
     A, b = np.empty((8, 8)), np.empty(8)
     fx = K[0, 0]
@@ -109,7 +100,7 @@ def prepare(corners, K, d, m, grow_modules, grow_px, min_module_px, width, heigh
         Hs[i, 0, 0] = Hs[i, 1, 1] = Hs[i, 2, 2] = 1.0
         mods[i] = 0.0
         if finite:
-            _homography(src, cu, A, b, Hs[i])
+            _homography(square, cu, A, b, Hs[i])
             mods[i] = _module_px(Hs[i], m)
         side = 0.0
         for k in range(4):

@@ -158,9 +158,10 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
     ``accept`` px or more, and more than four times its corners' standard deviation, is not refined.
 
     lut, wlut: as in ``refine_marker``. Hs (n,3,3) start and result; boxes (n,4) and polys (n,P,2) where
-    each marker's candidates may lie (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide tables' group areas
-    (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of every marker id it has
-    seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in ``refine_marker``;
+    each marker's candidates may lie (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide
+    tables' group areas (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of
+    every marker id it has seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in
+    ``refine_marker``;
     priors (n,G,NP-2) each marker's edge levels and log blurs to start from (NaN: none; a tracked marker's
     from the frame before), and its result; site_pixels (n,G,N_BLUR) and edge_rss (n,G) out: each edge's
     pixels of each blur class and its fit's sum of squared residuals in the last pass. Returns (bias (n,4)
