@@ -23,9 +23,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import orbit, runs_arg  # noqa: E402
+from common import CHI2_2D_2SIGMA, orbit, runs_arg  # noqa: E402
 
-CHI2_2D_2SIGMA = 6.18      # 95.45 % of a 2D Gaussian lies within this squared Mahalanobis distance
 
 
 def _perimeter(c):

@@ -5,7 +5,7 @@ and undone) beside it.
 The as-built default target at five stations 1.15-1.91 m from the thesis's webcam, 30 frames each with
 fresh noise (like the thesis's P1-P5), through each camera's processing. Scored on the target's centroid
 against the truth: per-frame median error, every station's barycentre error, rotation, per-frame time on one
-core, and how well the reported sigma covers the true error. Estimated once with the true map, and once end
+core, and how well the reported covariance covers the true error (the centroid's 3D Mahalanobis distance). Estimated once with the true map, and once end
 to end with a map measured by ``ram map`` from the same camera's orbit video (bench_map.py). Baselines in
 the same run: OpenCV's ArUco detector with SUBPIX or APRILTAG corners, SQPnP on all corners, then
 solvePnPRefineLM; for the whole command (webcam only), that pipeline as the standalone script a user would
@@ -32,7 +32,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import OUT, RAM, ROOT, mapped, orbit, runs_arg, stations  # noqa: E402
+from common import CHI2_3D_2SIGMA, OUT, RAM, ROOT, mapped, orbit, runs_arg, stations  # noqa: E402
 
 
 def frames_of(video: Path):
@@ -52,24 +52,28 @@ def ours(video, mm, cam, predict=True, tone_curve=False):
     tr = Tracker(mm, cam)
     tr.track(0, next(frames_of(video)))            # loads the compiled kernels: a one-off, not a frame's cost
     tr = Tracker(mm, cam, predict=predict, tone_curve=tone_curve)
-    out, times, sig = [], [], []
+    out, times, covs = [], [], []
     for k, g in tr.primed(enumerate(frames_of(video))):    # as ram estimate: the site blur first
         t = time.perf_counter()
         res = tr.track(k, g)
         times.append(time.perf_counter() - t)
         out.append(res.pose.T_cam_map if res.pose else None)
-        sig.append(res.pose.sigma_pos_mm if res.pose else np.nan)
-    return out, times, sig
+        covs.append(res.pose.cov if res.pose else None)
+    return out, times, covs
 
 
-def score(poses, truth_frames, mm, truth, sig=None, times=None):
+def score(poses, truth_frames, mm, truth, covs=None, times=None):
+    """The poses' errors (``centroid_errors``); with ``covs``, the share of frames whose centroid error lies
+    within its reported 2-sigma ellipsoid (3D Mahalanobis, 95.45 % level) and the median squared distance
+    (2.37 for honest Gaussian errors)."""
     from estimator.baseline import centroid_errors
 
-    out = centroid_errors(poses, truth_frames, mm, truth)
-    per = np.array(out.pop("per_frame_mm"))
-    if sig is not None:
-        s = np.array([x for x, T in zip(sig, poses) if T is not None])
-        out["coverage_2sigma"] = float(np.mean(per < 2 * np.sqrt(3) * s))   # sigma is per axis
+    out = centroid_errors(poses, truth_frames, mm, truth, covs)
+    out.pop("per_frame_mm")
+    if covs is not None:
+        d2 = np.array(out.pop("mahalanobis2"))
+        out["coverage_2sigma"] = float(np.mean(d2 < CHI2_3D_2SIGMA))
+        out["median_mahalanobis2"] = float(np.median(d2))
     if times is not None:
         out["median_ms_per_frame"] = float(np.median(times) * 1000)
     return out
@@ -180,14 +184,14 @@ def track(run: str, detect_every_frame: bool) -> dict:
         raise SystemExit(f"run bench/bench_map.py --cameras '{run}' first: it measures the map this tracks with")
     res = {}
     for name, mm in (("true_map", MarkerMap.load(sim / "truth_map.yml")), ("mapped_by_ram_map", MarkerMap.load(mapped(run)))):
-        p_ours, t_ours, sig = ours(sim / "video.avi", mm, cam)
-        res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, sig, t_ours)}
+        p_ours, t_ours, cov = ours(sim / "video.avi", mm, cam)
+        res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, cov, t_ours)}
         res[name]["ours"]["mean_ms_per_frame"] = float(np.mean(t_ours) * 1000)
-        p_tc, t_tc, sig_tc = ours(sim / "video.avi", mm, cam, tone_curve=True)       # ram estimate --tone-curve
-        res[name]["ours_tone_curve"] = score(p_tc, truth["frames"], mm, true_corners, sig_tc, t_tc)
+        p_tc, t_tc, cov_tc = ours(sim / "video.avi", mm, cam, tone_curve=True)       # ram estimate --tone-curve
+        res[name]["ours_tone_curve"] = score(p_tc, truth["frames"], mm, true_corners, cov_tc, t_tc)
         if detect_every_frame:
-            p_det, t_det, sig_det = ours(sim / "video.avi", mm, cam, predict=False)
-            res[name]["ours_detecting_every_frame"] = score(p_det, truth["frames"], mm, true_corners, sig_det, t_det)
+            p_det, t_det, cov_det = ours(sim / "video.avi", mm, cam, predict=False)
+            res[name]["ours_detecting_every_frame"] = score(p_det, truth["frames"], mm, true_corners, cov_det, t_det)
         for method in ("subpix", "apriltag"):
             p_cv, t_cv = opencv_track(frames_of(sim / "video.avi"), mm, cam, method)
             res[name][f"opencv_{method}"] = score(p_cv, truth["frames"], mm, true_corners, times=t_cv)

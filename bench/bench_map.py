@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import OUT, RAM, design, mapped, orbit, runs_arg, simulate  # noqa: E402
+from common import CHI2_3D_2SIGMA, OUT, RAM, design, mapped, orbit, runs_arg, simulate  # noqa: E402
 
 SCENES = {
     # name: (design kwargs, simulate args); webcam profile (the default)
@@ -50,7 +50,7 @@ def score(mm, truth: dict[int, np.ndarray], cov: dict | None = None) -> dict:
             for j in range(4):
                 err = e["errors_m"][4 * k + j] * 1000
                 d2.append(err @ np.linalg.pinv(c[j]) @ err)
-        out["coverage_2sigma"] = float(np.mean(np.array(d2) < 8.02))
+        out["coverage_2sigma"] = float(np.mean(np.array(d2) < CHI2_3D_2SIGMA))
         out["median_mahalanobis2"] = float(np.median(d2))
     return out
 

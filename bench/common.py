@@ -17,6 +17,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "outputs" / "bench"
 RAM = [sys.executable, "-m", "estimator.main"]
+# squared Mahalanobis distances within which 95.45 % of a Gaussian lies (chi-squared, 2 and 3 degrees of
+# freedom): the "2-sigma coverage" of corners (2D) and of mapped corners and positions (3D)
+CHI2_2D_2SIGMA = 6.18
+CHI2_3D_2SIGMA = 8.02
 
 # name: (camera profile, seed)
 CAMERA_RUNS = {"linear": ("linear", 0), "webcam": ("webcam", 0), "phone": ("phone", 0), "filmic": ("filmic", 0),

@@ -37,6 +37,19 @@ class PoseEstimate:
     def sigma_rot_deg(self) -> float:
         return float(np.degrees(np.sqrt(np.trace(self.cov[:3, :3]) / 3.0)))
 
+    def point_cov_m2(self, p_map: np.ndarray) -> np.ndarray:
+        """(3,3) m^2: the covariance of map point ``p_map``'s position in the camera frame (``point_covariance``)."""
+        return point_covariance(self.T_cam_map, self.cov, p_map)
+
+
+def point_covariance(T_cam_map: np.ndarray, cov: np.ndarray, p_map: np.ndarray) -> np.ndarray:
+    """(3,3) m^2: the covariance of R p + t, map point p_map (3,) in the camera frame, from a pose covariance
+    ``cov`` (6,6) over (left rotation increment dr, translation dt): d(R p + t) = -[R p]x dr + dt."""
+    from ramdesign.transforms import skew
+
+    J = np.hstack([-skew(T_cam_map[:3, :3] @ np.asarray(p_map, float)), np.eye(3)])
+    return J @ cov @ J.T
+
 
 def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, *,
                 weights: np.ndarray | None = None, delta_px: float = 1.0, iterations: int = 20,

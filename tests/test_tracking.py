@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from estimator.pnp import point_covariance
 from estimator.prediction import MarkerGrid, codes_match, predicted_poses, visible
 from estimator.tracker import Tracker
 from mapper.camera import thesis_webcam
@@ -106,6 +107,23 @@ def test_nearest_rotation():
     np.testing.assert_allclose(nearest_rotation(R), R, atol=1e-12)
     S = nearest_rotation(R * 1.001 + 1e-4)
     assert np.abs(S.T @ S - np.eye(3)).max() < 1e-12 and np.linalg.det(S) > 0
+
+
+def test_point_covariance_is_the_pose_covariance_through_finite_differences(rng):
+    # the pose's covariance is over a left rotation increment and a translation (R <- exp(dr) R, t <- t + dt)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_from_r([0.4, -0.7, 0.2]), [0.05, -0.02, 1.4]
+    p = np.array([0.03, 0.08, -0.05])
+    A = rng.normal(size=(6, 6))
+    cov = A @ A.T * 1e-8
+    J = np.empty((3, 6))
+    h = 1e-7
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = h
+        Ri = R_from_r(e[:3]) @ T[:3, :3]
+        J[:, k] = ((Ri @ p + T[:3, 3] + e[3:]) - (T[:3, :3] @ p + T[:3, 3])) / h
+    np.testing.assert_allclose(point_covariance(T, cov, p), J @ cov @ J.T, rtol=1e-5, atol=1e-16)
 
 
 def test_two_markers_that_disagree_are_both_rejected(scene, rng):
