@@ -1,7 +1,7 @@
 """The pose Levenberg-Marquardt of ``pnp.refine_pose`` as one compiled loop (numba), for speed.
 
 Huber-weighted (``mapper.solve.robust``) reprojection residuals of map points through the pinhole + OpenCV
-distortion model (compiled once, in ``mapper.camera.undistort_kernel.distort_one``), rotation updated on the
+distortion model (compiled once, in ``mapper.camera.undistort_kernel.project_one``), rotation updated on the
 left, R <- exp(dr) R. Why compiled: a frame has a few dozen corners, so each numpy step is a few
 microseconds of arithmetic under tens of microseconds of call overhead, about 1 ms a frame in all; the loop
 takes a few hundredths of that. ``tests/oracles.py`` holds the numpy version it is tested against.
@@ -14,28 +14,12 @@ import math
 import numpy as np
 
 from mapper.camera import undistort_kernel
-from mapper.camera.undistort_kernel import distort_one
+from mapper.camera.undistort_kernel import project_one
 from mapper import small_linalg
 from mapper.jit import njit
 from mapper.small_linalg import matmul, solve
 from mapper.solve import robust
 from mapper.solve.robust import huber_weight
-
-
-def _project_one(p, K, d, uv, Jp):
-    """Pixel of camera-frame point p into uv (2,), and d uv / d p into Jp (2,3)."""
-    iz = 1.0 / p[2]
-    x, y = p[0] * iz, p[1] * iz
-    xd, yd, j00, j01, j10, j11 = distort_one(x, y, d)
-    uv[0] = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
-    uv[1] = K[1, 1] * yd + K[1, 2]
-    # pixels <- distorted (K's 2x2) <- undistorted (j) <- point (d xy / d p)
-    m00 = K[0, 0] * j00 + K[0, 1] * j10
-    m01 = K[0, 0] * j01 + K[0, 1] * j11
-    m10 = K[1, 1] * j10
-    m11 = K[1, 1] * j11
-    Jp[0, 0], Jp[0, 1], Jp[0, 2] = m00 * iz, m01 * iz, -(m00 * x + m01 * y) * iz
-    Jp[1, 0], Jp[1, 1], Jp[1, 2] = m10 * iz, m11 * iz, -(m10 * x + m11 * y) * iz
 
 
 def _residuals(R, t, obj, img, K, d, r, J):
@@ -48,7 +32,7 @@ def _residuals(R, t, obj, img, K, d, r, J):
         for a in range(3):
             q[a] = R[a, 0] * obj[i, 0] + R[a, 1] * obj[i, 1] + R[a, 2] * obj[i, 2]
             p[a] = q[a] + t[a]
-        _project_one(p, K, d, uv, Jp)
+        project_one(p, K, d, uv, Jp)
         r[i, 0] = uv[0] - img[i, 0]
         r[i, 1] = uv[1] - img[i, 1]
         for row in range(2):
@@ -129,7 +113,6 @@ def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
 
 
 DEPS = (undistort_kernel, robust, small_linalg)
-_project_one = njit(_project_one, deps=DEPS)
 _residuals = njit(_residuals, deps=DEPS)
 _rodrigues = njit(_rodrigues, deps=(small_linalg,))
 pose_kernel = njit(_pose_lm, deps=DEPS)

@@ -259,3 +259,50 @@ def prepare(camera, corners, m, grow_modules, grow_px, min_module_px, width, hei
     boxes[keep] = np.stack([np.floor(lo[keep, 0]), np.ceil(hi[keep, 0]) + 1, np.floor(lo[keep, 1]),
                             np.ceil(hi[keep, 1]) + 1], axis=1).astype(np.int64)
     return Hs, mods, boxes, reason
+
+
+def normal_equations(P, w, lam):
+    """``bundle.normal_equations`` array at a time from ``bundle.corner_residuals``' Jacobians (checked against
+    finite differences in test_bundle.py): (S, rhs, Uinv, bf, cost, Wo, Wi), the frames eliminated through a
+    dense coupling W (F,G,6)."""
+    from mapper.solve import bundle
+
+    F, O = len(P.R_f), len(P.obs_f)
+    cols, G, nI = bundle.global_columns(P)
+    ic = np.arange(G - nI, G)
+    r, Jf, Jm, Ji = bundle.corner_residuals(P)
+    a = P.active.astype(float)[:, None] * w                       # (O,4)
+
+    def gram(A, B):              # per observation, sum over corners and axes of a A^T B
+        return np.einsum("ok,okri,okrj->oij", a, A, B)
+
+    def score(J):
+        return np.einsum("ok,okri,okr->oi", a, J, r)
+
+    U, bf = np.zeros((F, 6, 6)), np.zeros((F, 6))
+    V, bg = np.zeros((G + 1, G + 1)), np.zeros(G + 1)
+    np.add.at(U, P.obs_f, gram(Jf, Jf))
+    np.add.at(bf, P.obs_f, score(Jf))
+    np.add.at(V, (cols[:, :, None], cols[:, None, :]), gram(Jm, Jm))
+    np.add.at(bg, cols, score(Jm))
+    Wo = gram(Jm, Jf)
+    Wi = np.zeros((F, nI, 6))
+    if nI:
+        V[np.ix_(ic, ic)] += gram(Ji, Ji).sum(axis=0)
+        Vmi = gram(Jm, Ji)
+        np.add.at(V, (cols[:, :, None], ic[None, None, :]), Vmi)
+        np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
+        bg[ic] += score(Ji).sum(axis=0)
+        np.add.at(Wi, P.obs_f, gram(Ji, Jf))
+    cost = float(np.sum(a[..., None] * r * r))
+    V, bg = V[:G, :G], bg[:G]
+    Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
+    Uinv = np.linalg.inv(Ud)
+    W = np.zeros((F, G + 1, 6))
+    np.add.at(W, (P.obs_f[:, None], cols), Wo)
+    W = W[:, :G, :]
+    W[:, ic, :] += Wi
+    WU = np.matmul(W, Uinv)
+    S = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G) - np.einsum("fgi,fhi->gh", WU, W)
+    rhs = bg - np.einsum("fgi,fi->g", WU, bf)
+    return S, rhs, Uinv, bf, cost, Wo, Wi

@@ -51,6 +51,24 @@ def test_jacobians_match_finite_differences(rng, intr):
             np.testing.assert_allclose(Ji[..., k], (plus - minus) / (2 * step), rtol=1e-5, atol=1e-3)
 
 
+@pytest.mark.parametrize("intr", [False, True])
+def test_compiled_normal_equations_match_the_numpy_jacobians(rng, intr):
+    # the compiled blocks and frame elimination against the same sums from corner_residuals' Jacobians, with
+    # the root's observations (no global columns), one observation out of use and uneven corner weights
+    import oracles
+
+    P = _problem(rng, intr=intr, F=7, M=5)
+    P.active[3] = False
+    w = rng.uniform(0.5, 2.0, (len(P.obs_f), 4))
+    ne = bundle.normal_equations(P, w, 1e-3)
+    S, rhs, Uinv, bf, cost, Wo, Wi = oracles.normal_equations(P, w, 1e-3)
+    for got, want in ((ne.S, S), (ne.rhs, rhs), (ne.Uinv, Uinv), (ne.bf, bf), (ne.Wo, Wo), (ne.Wi, Wi)):
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10 * max(np.abs(want).max(initial=0), 1e-300))
+    assert ne.cost == pytest.approx(cost, rel=1e-12)
+    np.testing.assert_allclose(bundle.corner_residuals(P, jacobians=False), bundle.corner_residuals(P)[0],
+                               rtol=0, atol=1e-9)
+
+
 def test_solve_recovers_a_perturbed_map(rng):
     P = _problem(rng, F=12, M=5)
     P.uv = np.zeros_like(P.uv)

@@ -7,7 +7,9 @@ gauge fixed by one marker and the scale by the known marker size.
 
 Written here rather than with scipy's least_squares because the Schur complement makes each iteration a
 small dense solve (6 x markers + intrinsics unknowns) whatever the number of frames, which is what keeps
-450 frames under a second; ``tests/test_bundle.py`` checks the Jacobians against finite differences.
+450 frames under a second; ``tests/test_bundle.py`` checks the Jacobians against finite differences. Each
+iteration's normal equations and residuals are compiled (``bundle_kernel``, tested against the numpy
+Jacobians here).
 
 Pose updates are left-multiplicative: R <- Exp(w) R, t <- t + v, so every state is a valid pose.
 Frames: a marker's pose is ``T_map_marker`` (R_m, t_m), a frame's is ``T_cam_map`` (R_f, t_f).
@@ -64,12 +66,12 @@ def corner_residuals(P: Problem, *, jacobians: bool = True):
     """Residuals r (O,4,2) = projected - observed, and Jacobians d r / d state:
     J_f (O,4,2,6) for the frame pose, J_m (O,4,2,6) for the marker pose, J_i (O,4,2,9) for the intrinsics
     (fx fy cx cy k1 k2 p1 p2 k3), each in the (w, v) left-perturbation of its pose. Residuals alone are
-    computed over chunks of OBS_CHUNK observations, so that their temporaries do not grow with the video."""
-    if not jacobians and len(P.obs_f) > OBS_CHUNK:
+    compiled (``bundle_kernel.residuals``, tested against these), with no temporaries."""
+    if not jacobians:
+        from mapper.solve import bundle_kernel
+
         out = np.empty((len(P.obs_f), 4, 2))
-        for o0 in range(0, len(P.obs_f), OBS_CHUNK):
-            sl = slice(o0, o0 + OBS_CHUNK)
-            out[sl] = corner_residuals(_rows(P, sl), jacobians=False)
+        bundle_kernel.residuals(*_state(P), out)
         return out
     Rm, tm = P.R_m[P.obs_m], P.t_m[P.obs_m]
     Rf, tf = P.R_f[P.obs_f], P.t_f[P.obs_f]
@@ -188,15 +190,6 @@ def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
 
 
 OBS_CHUNK = 4096     # observations whose Jacobians are held at once (about 4.6 KB each with their products)
-FRAME_CHUNK = 1024   # frames whose dense W and W U^-1 blocks are held at once (all of W: 35 MB at 10000 frames)
-
-
-def _gram(A: np.ndarray, a: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """(O,p,q): per observation, the sum over its corners k and axes r of a[o,k] A[o,k,r,:]^T B[o,k,r,:].
-    A batched matmul: numpy's three-operand einsum loops in C without BLAS, eight times slower here."""
-    O = len(a)
-    Aw = (A * a[:, :, None, None]).reshape(O, 8, -1)
-    return np.matmul(Aw.transpose(0, 2, 1), B.reshape(O, 8, -1))
 
 
 def _score(J: np.ndarray, wr: np.ndarray) -> np.ndarray:
@@ -212,63 +205,38 @@ def _rows(P: Problem, sl: slice) -> Problem:
 
 def _add_at(A: np.ndarray, flat: np.ndarray, values: np.ndarray) -> None:
     """``np.add.at(A.ravel(), flat, values)`` (repeated indices summed) by a bincount: 3.5 times faster for
-    the frames' 6 x 6 blocks and the markers' block of the normal equations, where the indices are dense in
-    A. (The frame-marker coupling W, whose indices are sparse in it, keeps ``np.add.at``.)"""
+    per-frame blocks, where the indices are dense in A."""
     A.reshape(-1)[:] += np.bincount(flat.ravel(), weights=values.ravel(), minlength=A.size)
 
 
 def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
-    """The Schur-reduced normal equations, accumulated over chunks of OBS_CHUNK observations so that
-    memory does not grow with the video beyond the frames' own blocks (10000 frames: 220 MiB less)."""
+    """The Schur-reduced normal equations, compiled (``bundle_kernel``: every observation's blocks, then
+    each frame eliminated over the markers it sees); w (O,4) the corners' weights."""
+    from mapper.solve import bundle_kernel
+
     F, O = len(P.R_f), len(P.obs_f)
-    cols_all, G, nI = global_columns(P)
-    ic = np.arange(G - nI, G)
-    U = np.zeros((F, 6, 6))
-    bf = np.zeros((F, 6))
-    V = np.zeros((G + 1, G + 1))
-    bg = np.zeros(G + 1)
+    cols, G, nI = global_columns(P)
+    U, bf = np.zeros((F, 6, 6)), np.zeros((F, 6))
+    V, bg = np.zeros((G, G)), np.zeros(G)
     Wo = np.empty((O, 6, 6))                                   # each observation's marker-frame block
     Wi = np.zeros((F, nI, 6))                                  # the intrinsics-frame blocks
-    cost = 0.0
-    for o0 in range(0, O, OBS_CHUNK):
-        sl = slice(o0, o0 + OBS_CHUNK)
-        Q = _rows(P, sl)
-        r, Jf, Jm, Ji = corner_residuals(Q)
-        a = Q.active.astype(float)[:, None] * w[sl]            # (O,4)
-        cols, obs_f = cols_all[sl], Q.obs_f
-        wr = a[..., None] * r                                  # weighted residuals (O,4,2)
-        _add_at(U, obs_f[:, None] * 36 + np.arange(36), _gram(Jf, a, Jf))
-        _add_at(bf, obs_f[:, None] * 6 + np.arange(6), _score(Jf, wr))
-        _add_at(V, cols[:, :, None] * (G + 1) + cols[:, None, :], _gram(Jm, a, Jm))
-        _add_at(bg, cols, _score(Jm, wr))
-        Wo[sl] = _gram(Jm, a, Jf)
-        if nI:
-            V[np.ix_(ic, ic)] += _gram(Ji, a, Ji).sum(axis=0)
-            Vmi = _gram(Jm, a, Ji)                             # (O,6,9)
-            np.add.at(V, (cols[:, :, None], ic[None, None, :]), Vmi)
-            np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
-            bg[ic] += _score(Ji, wr).sum(axis=0)
-            _add_at(Wi, obs_f[:, None] * (nI * 6) + np.arange(nI * 6), _gram(Ji, a, Jf))
-        cost += float(np.sum(a[..., None] * r * r))
-    V, bg = V[:G, :G], bg[:G]
+    a = np.ascontiguousarray(P.active[:, None] * w, float)
+    cost = bundle_kernel.accumulate(*_state(P), a, cols, G, nI, U, bf, V, bg, Wo, Wi)
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)
-    Vd = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
-    S, rhs = Vd, bg.copy()
-    order = np.argsort(P.obs_f, kind="stable")                 # each frame chunk's observations
-    bounds = np.searchsorted(P.obs_f[order], np.arange(0, F + FRAME_CHUNK, FRAME_CHUNK))
-    for c, f0 in enumerate(range(0, F, FRAME_CHUNK)):          # W U^-1 W^T as products of (G, 6 k) blocks
-        fs = slice(f0, f0 + FRAME_CHUNK)
-        sel = order[bounds[c]:bounds[c + 1]]
-        Wc = np.zeros((len(U[fs]), G + 1, 6))                  # the chunk's W, dense
-        np.add.at(Wc, (P.obs_f[sel, None] - f0, cols_all[sel]), Wo[sel])
-        Wc = Wc[:, :G, :]
-        if nI:
-            Wc[:, ic, :] += Wi[fs]
-        WU = np.matmul(Wc, Uinv[fs]).transpose(1, 0, 2).reshape(G, -1)
-        S -= WU @ Wc.transpose(1, 0, 2).reshape(G, -1).T
-        rhs -= WU @ bf[fs].ravel()
-    return Normal(S, rhs, Uinv, bf, cost, Wo, P.obs_f, cols_all, Wi)
+    S = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
+    rhs = bg.copy()
+    order = np.argsort(P.obs_f, kind="stable")
+    starts = np.searchsorted(P.obs_f[order], np.arange(F + 1))
+    bundle_kernel.reduce_frames(S, rhs, Uinv, bf, Wo, cols, Wi, order, starts, G, nI)
+    return Normal(S, rhs, Uinv, bf, float(cost), Wo, P.obs_f, cols, Wi)
+
+
+def _state(P: Problem) -> tuple:
+    """The problem's observations and state as the compiled kernels take them."""
+    c = np.ascontiguousarray
+    return (c(P.obs_f, np.int64), c(P.obs_m, np.int64), c(P.uv, float), c(P.X, float), c(P.R_m, float),
+            c(P.t_m, float), c(P.R_f, float), c(P.t_f, float), c(P.K, float), c(P.dist, float))
 
 
 def weighted_cost(P: Problem, w: np.ndarray) -> float:

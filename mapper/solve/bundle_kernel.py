@@ -1,0 +1,202 @@
+"""The bundle adjustment's work in each iteration compiled (numba): every observation's residuals and
+Jacobians accumulated straight into the blocks of the normal equations, the frames' elimination (the Schur
+complement) over only the markers each frame sees, and the residuals alone.
+
+Why compiled: in numpy an iteration built each chunk's Jacobians (O,4,2,6), their batched products and a
+dense frame-global coupling (F,G,6) for the reduction: 4.4 ms an iteration on the 450-frame orbit (2000
+observations), 45 iterations a map, 0.2 s of ``build_map``'s 0.45. Here an observation's eight residuals and
+their Jacobians live in registers and go straight into the sums, and a frame's reduction is a 6 x 6 product
+for each pair of the markers it sees. The numpy version (``bundle.corner_residuals``, whose Jacobians are
+checked against finite differences, with the products in ``tests/oracles.py``) is the reference these are
+tested against; ``bundle.corner_residuals`` also serves the map's covariance, computed once.
+
+Conventions as in ``bundle``: a marker's pose is T_map_marker (R_m, t_m), a frame's T_cam_map (R_f, t_f),
+both perturbed on the left (R <- Exp(w) R, t <- t + v); the global unknowns are the markers but the root
+(six columns each, ``cols``; the root's point at the dummy column G) and then nI = 0 or 9 intrinsics (fx fy
+cx cy k1 k2 p1 p2 k3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapper.camera import undistort_kernel
+from mapper.camera.undistort_kernel import distort_one, project_one
+from mapper.jit import njit
+
+DEPS = (undistort_kernel,)
+
+
+@njit(inline="always", deps=DEPS)
+def _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp):
+    """Corner k of observation o: q = R_m X_k, v = R_f (q + t_m), pc = v + t_f, its pixel uvp and d uvp / d pc
+    (Jp); returns its residual (projected - observed)."""
+    f, m = obs_f[o], obs_m[o]
+    for a in range(3):
+        q[a] = R_m[m, a, 0] * X[k, 0] + R_m[m, a, 1] * X[k, 1] + R_m[m, a, 2] * X[k, 2]
+    for a in range(3):
+        v[a] = (R_f[f, a, 0] * (q[0] + t_m[m, 0]) + R_f[f, a, 1] * (q[1] + t_m[m, 1])
+                + R_f[f, a, 2] * (q[2] + t_m[m, 2]))
+        pc[a] = v[a] + t_f[f, a]
+    project_one(pc, K, d, uvp, Jp)
+    return uvp[0] - uv[o, k, 0], uvp[1] - uv[o, k, 1]
+
+
+@njit(deps=DEPS)
+def residuals(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, out):
+    """out (O,4,2) <- every corner's residual, px (``bundle.corner_residuals`` without Jacobians)."""
+    q, v, pc, uvp, Jp = np.empty(3), np.empty(3), np.empty(3), np.empty(2), np.empty((2, 3))
+    for o in range(obs_f.shape[0]):
+        for k in range(4):
+            out[o, k, 0], out[o, k, 1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc,
+                                                 uvp, Jp)
+
+
+@njit(inline="always", deps=DEPS)
+def _intrinsics_rows(pc, K, d, Ji):
+    """Ji (2,9) <- d pixel / d (fx fy cx cy k1 k2 p1 p2 k3) at camera-frame point pc, as
+    ``bundle._intrinsics_jacobian``."""
+    x, y = pc[0] / pc[2], pc[1] / pc[2]
+    xd, yd, _, _, _, _ = distort_one(x, y, d)
+    r2 = x * x + y * y
+    b = 1.0 + r2 * (d[5] + r2 * (d[6] + r2 * d[7]))
+    fx, fy = K[0, 0], K[1, 1]
+    Ji[:, :] = 0.0
+    Ji[0, 0], Ji[1, 1], Ji[0, 2], Ji[1, 3] = xd, yd, 1.0, 1.0
+    rn = r2
+    for col in (4, 5, 8):
+        Ji[0, col] = fx * x * rn / b
+        Ji[1, col] = fy * y * rn / b
+        rn *= r2
+    Ji[0, 6] = fx * 2.0 * x * y
+    Ji[1, 6] = fy * (r2 + 2.0 * y * y)
+    Ji[0, 7] = fx * (r2 + 2.0 * x * x)
+    Ji[1, 7] = fy * 2.0 * x * y
+
+
+@njit(deps=DEPS)
+def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, cols, G, nI, U, bf, V, bg, Wo, Wi):
+    """The normal equations' blocks of every observation, added in: a (O,4) each corner's weight (zero where
+    not in use); U (F,6,6), bf (F,6) each frame's; V (G,G), bg (G,) the global unknowns'; Wo (O,6,6) each
+    observation's marker-frame coupling (set, not added); Wi (F,nI,6) the intrinsics-frame coupling. Returns
+    the weighted cost, sum of a r^2."""
+    q, v, pc, uvp, Jp = np.empty(3), np.empty(3), np.empty(3), np.empty(2), np.empty((2, 3))
+    Jf, Jm, JpR, Ji = np.empty((2, 6)), np.empty((2, 6)), np.empty((2, 3)), np.empty((2, 9))
+    r = np.empty(2)
+    cost = 0.0
+    for o in range(obs_f.shape[0]):
+        f = obs_f[o]
+        Wo[o, :, :] = 0.0
+        root = cols[o, 0] == G
+        for k in range(4):
+            w = a[o, k]
+            r[0], r[1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp)
+            if w == 0.0:
+                continue
+            cost += w * (r[0] * r[0] + r[1] * r[1])
+            for row in range(2):
+                # d pc / d w_f = -[v]x, d pc / d w_m = R_f (-[q]x), d pc / d t_m = R_f
+                Jf[row, 0] = Jp[row, 2] * v[1] - Jp[row, 1] * v[2]
+                Jf[row, 1] = Jp[row, 0] * v[2] - Jp[row, 2] * v[0]
+                Jf[row, 2] = Jp[row, 1] * v[0] - Jp[row, 0] * v[1]
+                for c in range(3):
+                    Jf[row, 3 + c] = Jp[row, c]
+                    JpR[row, c] = Jp[row, 0] * R_f[f, 0, c] + Jp[row, 1] * R_f[f, 1, c] + Jp[row, 2] * R_f[f, 2, c]
+                Jm[row, 0] = JpR[row, 2] * q[1] - JpR[row, 1] * q[2]
+                Jm[row, 1] = JpR[row, 0] * q[2] - JpR[row, 2] * q[0]
+                Jm[row, 2] = JpR[row, 1] * q[0] - JpR[row, 0] * q[1]
+                for c in range(3):
+                    Jm[row, 3 + c] = JpR[row, c]
+            for i in range(6):
+                fi0, fi1 = w * Jf[0, i], w * Jf[1, i]
+                mi0, mi1 = w * Jm[0, i], w * Jm[1, i]
+                bf[f, i] += fi0 * r[0] + fi1 * r[1]
+                for j in range(6):
+                    U[f, i, j] += fi0 * Jf[0, j] + fi1 * Jf[1, j]
+                    Wo[o, i, j] += mi0 * Jf[0, j] + mi1 * Jf[1, j]
+                if not root:
+                    ci = cols[o, i]
+                    bg[ci] += mi0 * r[0] + mi1 * r[1]
+                    for j in range(6):
+                        V[ci, cols[o, j]] += mi0 * Jm[0, j] + mi1 * Jm[1, j]
+            if nI:
+                _intrinsics_rows(pc, K, d, Ji)
+                for i in range(nI):
+                    ii0, ii1 = w * Ji[0, i], w * Ji[1, i]
+                    gi = G - nI + i
+                    bg[gi] += ii0 * r[0] + ii1 * r[1]
+                    for j in range(nI):
+                        V[gi, G - nI + j] += ii0 * Ji[0, j] + ii1 * Ji[1, j]
+                    for j in range(6):
+                        Wi[f, i, j] += ii0 * Jf[0, j] + ii1 * Jf[1, j]
+                    if not root:
+                        for j in range(6):
+                            s = ii0 * Jm[0, j] + ii1 * Jm[1, j]
+                            V[gi, cols[o, j]] += s
+                            V[cols[o, j], gi] += s
+    return cost
+
+
+@njit(deps=DEPS)
+def reduce_frames(S, rhs, Uinv, bf, Wo, cols, Wi, order, starts, G, nI):
+    """S (G,G) -= W_f U_f^-1 W_f^T and rhs (G,) -= W_f U_f^-1 bf_f for every frame f, W_f its coupling to the
+    global unknowns: its observations' blocks Wo (at their markers' columns ``cols``) and its intrinsics'
+    Wi[f]. order (O,) the observations by frame, those of frame f at order[starts[f]:starts[f+1]]."""
+    A = np.empty((6, 6))                   # Wo_i U^-1 of one observation
+    B = np.empty((max(nI, 1), 6))          # Wi_f U^-1
+    most = 0
+    for f in range(starts.shape[0] - 1):
+        most = max(most, starts[f + 1] - starts[f])
+    AO = np.empty(most, np.int64)          # the frame's observations of markers other than the root
+    for f in range(starts.shape[0] - 1):
+        n = 0
+        for t in range(starts[f], starts[f + 1]):
+            o = order[t]
+            if cols[o, 0] != G:
+                AO[n] = o
+                n += 1
+        Ui = Uinv[f]
+        if nI:
+            for i in range(nI):
+                for j in range(6):
+                    s = 0.0
+                    for c in range(6):
+                        s += Wi[f, i, c] * Ui[c, j]
+                    B[i, j] = s
+            for i in range(nI):
+                s = 0.0
+                for c in range(6):
+                    s += B[i, c] * bf[f, c]
+                rhs[G - nI + i] -= s
+                for j in range(nI):
+                    s = 0.0
+                    for c in range(6):
+                        s += B[i, c] * Wi[f, j, c]
+                    S[G - nI + i, G - nI + j] -= s
+        for u in range(n):
+            oa = AO[u]
+            for i in range(6):
+                for j in range(6):
+                    s = 0.0
+                    for c in range(6):
+                        s += Wo[oa, i, c] * Ui[c, j]
+                    A[i, j] = s
+            for i in range(6):
+                ci = cols[oa, i]
+                s = 0.0
+                for c in range(6):
+                    s += A[i, c] * bf[f, c]
+                rhs[ci] -= s
+                for z in range(n):
+                    ob = AO[z]
+                    for j in range(6):
+                        s = 0.0
+                        for c in range(6):
+                            s += A[i, c] * Wo[ob, j, c]
+                        S[ci, cols[ob, j]] -= s
+                for j in range(nI):
+                    s = 0.0
+                    for c in range(6):
+                        s += A[i, c] * Wi[f, j, c]
+                    S[ci, G - nI + j] -= s
+                    S[G - nI + j, ci] -= s
