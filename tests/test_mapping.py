@@ -473,3 +473,15 @@ def test_observation_weights_of_no_observations():
         assert observation_weights(np.zeros(0)).shape == (0,)
         # 1 at the median of the refined ones (0.03 px); a detector corner (0.3 px) a hundredth of that
         np.testing.assert_allclose(observation_weights(np.array([0.02, 0.04, 0.3])), [2.25, 0.5625, 0.01])
+
+
+def test_free_memory_is_released_on_glibc():
+    # the fix of ram map's long-video peak (mapper.heap) must find its calls where CI runs: a silent False
+    # would bring back 60 MiB peaks at 10000 frames
+    import platform
+
+    from mapper.heap import release_free_memory
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's allocator only")
+    assert release_free_memory()

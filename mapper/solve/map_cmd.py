@@ -21,6 +21,7 @@ from mapper.camera import Camera
 from mapper.detection.corners import EdgeRefiner
 from mapper.detection.detect import account, describe_account, detect_all
 from mapper.detection.video import open_video
+from mapper.heap import release_free_memory
 from mapper.solve.mapping import MapperConfig, MapResult, build_map
 
 
@@ -90,8 +91,8 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         if verbose:
             print(f"  iteration {it + 1}: cost {cost:.6g}", file=sys.stderr, flush=True)
 
-    res = build_map(dets, camera, cfg,
-                    progress=step)
+    release_free_memory()          # the frames' buffers, before the bundle adjustment's arrays (mapper.heap)
+    res = build_map(dets, camera, cfg, progress=step)
     mm = res.marker_map(d.file_name, marker_mm / 1000.0)
     T_out_map = np.eye(4)
     frame_name = f"marker {res.root} (the most seen)"
