@@ -5,8 +5,9 @@ and undone) beside it.
 The as-built default target at five stations 1.15-1.91 m from the thesis's webcam, 30 frames each with
 fresh noise (like the thesis's P1-P5), through each camera's processing. Scored on the target's centroid
 against the truth: per-frame median error, every station's barycentre error, rotation, per-frame time on one
-core, and how well the reported covariance covers the true error (the centroid's 3D Mahalanobis distance). Estimated once with the true map, and once end
-to end with a map measured by ``ram map`` from the same camera's orbit video (bench_map.py). Baselines in
+core, and how well the reported covariance covers the true error (the centroid's 3D Mahalanobis
+distance). Estimated once with the true map, and once end to end with a map measured by ``ram map`` from
+the same camera's orbit video (bench_map.py). Baselines in
 the same run: OpenCV's ArUco detector with SUBPIX or APRILTAG corners, SQPnP on all corners, then
 solvePnPRefineLM; for the whole command (webcam only), that pipeline as the standalone script a user would
 write (``bench/opencv_estimate.py``), timed against ``ram estimate`` on the same video in alternating runs

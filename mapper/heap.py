@@ -7,8 +7,8 @@ heaps, and whether the bundle adjustment's arrays (80 MiB at 10000 frames) reuse
 depends on the run: ``ram map`` on a 10000-frame video peaked at 323-398 MiB in eight runs of the same
 command (``bench/bench_memory.py``'s sampling). With fixed thresholds from the start the peak was 318 MiB in
 every run, but the 450-frame command took 0.08 s longer (detection's buffers trimmed and faulted in again);
-set only once detection is over (here), 322-324 MiB in three runs, the peak now at detection's end, at no cost. Only on glibc (the symbols are looked up; elsewhere this does
-nothing).
+set only once detection is over (as ``ram map`` does), 322-324 MiB in three runs, the peak now at the end of
+detection, for 1-3 ms. Only on glibc (the symbols are looked up; elsewhere this does nothing).
 """
 
 from __future__ import annotations
