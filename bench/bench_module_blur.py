@@ -5,12 +5,14 @@ them can carry the same sign of perimeter error (``docs/benchmarks.md``, trackin
 averages away. This isolates how the refiner's corners depend on the module size against the blur, free of
 noise, demosaicing and compression: each marker (a random id of the dictionary, at a random sub-pixel
 offset) is rendered by pixel-area integration (8 x 8 samples a pixel) of the printed cells (ink 0.05, paper
-0.9), blurred by a Gaussian of sigma px first, then either kept linear or put through gamma 2.2; OpenCV's
+0.9), blurred by a Gaussian of sigma px first, then either kept linear or put through gamma 2.2, or with
+``--profiles`` through a named camera profile's whole processing (``camera_processing``: tone curve, Bayer
+mosaic and demosaicing, sharpening, then its JPEG quality; exact white balance, no noise); OpenCV's
 detector gives the start (SUBPIX corners) and the baselines (SUBPIX and APRILTAG corners of the same image).
 Score: the marker's perimeter over the true one, minus one (ppm), its mean and spread over the trials, and
 the edge bias it means, ppm x side / 2 (px, negative inwards).
 
-    python bench/bench_module_blur.py [--trials 12] [--json out.json]
+    python bench/bench_module_blur.py [--trials 12] [--profiles webcam,filmic] [--json out.json]
 """
 
 from __future__ import annotations
@@ -30,9 +32,10 @@ SIGMAS_PX = (0.6, 1.0, 1.4)
 MODULES_PX = (3.0, 4.0, 5.0, 6.0, 8.0, 12.0)
 
 
-def render(cells: np.ndarray, x0: float, y0: float, module_px: float, sigma_px: float, gamma: float) -> np.ndarray:
+def render(cells: np.ndarray, x0: float, y0: float, module_px: float, sigma_px: float, camera) -> np.ndarray:
     """(SIZE_PX, SIZE_PX) uint8: the marker ``cells`` (m,m bool, True black) with its top-left corner at (x0, y0)
-    px (pixel centres at integers), on paper, blurred, through the tone curve, quantised."""
+    px (pixel centres at integers), on paper, blurred, then through ``camera``: a gamma (float) and
+    quantised, or a ``CameraProcessing`` and its JPEG."""
     from scipy.ndimage import gaussian_filter
 
     m, S, n = cells.shape[0], SUPERSAMPLE, SIZE_PX * SUPERSAMPLE
@@ -43,7 +46,12 @@ def render(cells: np.ndarray, x0: float, y0: float, module_px: float, sigma_px: 
     black = inside & cells[np.clip(v.astype(int), 0, m - 1), np.clip(u.astype(int), 0, m - 1)]
     img = gaussian_filter(np.where(black, INK, PAPER), sigma_px * S, mode="nearest")
     img = img.reshape(SIZE_PX, S, SIZE_PX, S).mean(axis=(1, 3))
-    return np.clip(np.round(255.0 * img ** (1.0 / gamma)), 0, 255).astype(np.uint8)
+    if isinstance(camera, float):
+        return np.clip(np.round(255.0 * img ** (1.0 / camera)), 0, 255).astype(np.uint8)
+    from mapper.sim.camera_processing import jpeg_roundtrip
+
+    out = camera.apply(255.0 * img, np.random.default_rng(0), noise_sigma_dn=0.0, shot_noise_dn=0.0)
+    return jpeg_roundtrip(out, camera.jpeg_quality)
 
 
 def perimeter_ppm(c: np.ndarray, true: np.ndarray) -> float:
@@ -52,7 +60,7 @@ def perimeter_ppm(c: np.ndarray, true: np.ndarray) -> float:
     return float((per(c) / per(true) - 1.0) * 1e6)
 
 
-def cell(gamma: float, sigma_px: float, module_px: float, trials: int, rng: np.random.Generator) -> dict:
+def cell(camera, sigma_px: float, module_px: float, trials: int, rng: np.random.Generator) -> dict:
     from mapper.camera import Camera
     from mapper.detection.corners import EdgeRefiner
     from mapper.detection.detect import make_detector
@@ -71,7 +79,7 @@ def cell(gamma: float, sigma_px: float, module_px: float, trials: int, rng: np.r
         mid = int(rng.integers(0, 250))
         x0, y0 = c0 - side / 2 + rng.uniform(-0.5, 0.5, 2)
         true = np.array([[x0, y0], [x0 + side, y0], [x0 + side, y0 + side], [x0, y0 + side]])
-        gray = render(marker_cells(d, mid), x0, y0, module_px, sigma_px, gamma)
+        gray = render(marker_cells(d, mid), x0, y0, module_px, sigma_px, camera)
         found = {}
         for name, det in dets.items():
             corners, ids, _ = det.detectMarkers(gray)
@@ -97,14 +105,20 @@ def cell(gamma: float, sigma_px: float, module_px: float, trials: int, rng: np.r
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=12)
+    ap.add_argument("--profiles", help="camera profiles to run instead of linear and gamma 2.2 (webcam,filmic)")
     ap.add_argument("--json")
     args = ap.parse_args()
     rng = np.random.default_rng(1)
+    cameras = dict(CURVES)
+    if args.profiles:
+        from mapper.sim.camera_processing import camera_profile
+
+        cameras = {p: camera_profile(p) for p in args.profiles.split(",")}
     res = {}
-    for curve, gamma in CURVES.items():
+    for curve, camera in cameras.items():
         for sigma in SIGMAS_PX:
             for mod in MODULES_PX:
-                r = cell(gamma, sigma, mod, args.trials, rng)
+                r = cell(camera, sigma, mod, args.trials, rng)
                 res[f"{curve}, sigma {sigma:g} px, module {mod:g} px"] = r
                 o, s, a = r["ours"], r["opencv_subpix"], r["opencv_apriltag"]
 
