@@ -37,10 +37,6 @@ class PoseEstimate:
     def sigma_rot_deg(self) -> float:
         return float(np.degrees(np.sqrt(np.trace(self.cov[:3, :3]) / 3.0)))
 
-    def point_cov_m2(self, p_map: np.ndarray) -> np.ndarray:
-        """(3,3) m^2: the covariance of map point ``p_map``'s position in the camera frame (``point_covariance``)."""
-        return point_covariance(self.T_cam_map, self.cov, p_map)
-
 
 def point_covariance(T_cam_map: np.ndarray, cov: np.ndarray, p_map: np.ndarray) -> np.ndarray:
     """(3,3) m^2: the covariance of R p + t, map point p_map (3,) in the camera frame, from a pose covariance

@@ -90,9 +90,9 @@ def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, cols, G, nI, U,
         root = cols[o, 0] == G
         for k in range(4):
             w = a[o, k]
-            r[0], r[1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp)
-            if w == 0.0:
+            if w == 0.0:                   # out of use: nothing to add, so nothing to project
                 continue
+            r[0], r[1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp)
             cost += w * (r[0] * r[0] + r[1] * r[1])
             for row in range(2):
                 # d pc / d w_f = -[v]x, d pc / d w_m = R_f (-[q]x), d pc / d t_m = R_f
