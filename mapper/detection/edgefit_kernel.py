@@ -25,6 +25,7 @@ from mapper.small_linalg import inv
 
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 INV_SQRT2 = 1.0 / math.sqrt(2.0)
+EXP_MID = math.exp(-0.5625)
 NP = 4 + N_BLUR         # parameters of an edge: theta, rho, a, b, log sigma of each blur class
 MIN_SITE_VAR = 0.05     # a tied site's blur variance is at least this share of its edge's sigma^2 (a webcam's
                         # green sites need 0.2: at 0.25 its worst station moved 0.19 -> 0.22 mm)
@@ -32,18 +33,35 @@ BLUR_RIDGE = 0.01       # x b^2: the ridge on each blur's normal equation (a pix
 
 
 @njit(inline="always", fastmath=True)
+def gauss(z):
+    """exp(-z^2 / 2) without a libm call, so that the pixel loops calling it vectorise (libm's exp is a
+    scalar call: the loop ran one pixel at a time): exp(-w) for w = z^2 / 32 in [0, 1.125] by its Taylor
+    series about the middle, 0.5625, to degree 12, then squared four times (relative error under 2e-12).
+    |z| is capped at 6, where the density is 1.5e-8 of its peak: the step is flat there."""
+    d = min(z * z, 36.0) * (1.0 / 32.0) - 0.5625
+    p = ((((((((((((d * (1.0 / 479001600.0) - 1.0 / 39916800.0) * d + 1.0 / 3628800.0) * d - 1.0 / 362880.0) * d
+                  + 1.0 / 40320.0) * d - 1.0 / 5040.0) * d + 1.0 / 720.0) * d - 1.0 / 120.0) * d + 1.0 / 24.0) * d
+             - 1.0 / 6.0) * d + 0.5) * d - 1.0) * d + 1.0)
+    e = EXP_MID * p
+    e = e * e
+    e = e * e
+    e = e * e
+    return e * e
+
+
+@njit(inline="always", fastmath=True)
 def phi_Phi(z):
     """(the standard normal density at z, its distribution function), sharing one exponential:
     Abramowitz and Stegun 7.1.26 for erf (error under 1.5e-7, a millionth of the contrast: far below the
     noise), instead of libm's erf and a second exp (a third of the edge fit's time)."""
-    e = math.exp(-0.5 * z * z)
+    e = gauss(z)
     x = abs(z) * INV_SQRT2
     t = 1.0 / (1.0 + 0.3275911 * x)
     y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * e
     return INV_SQRT_2PI * e, 0.5 * (1.0 + (y if z >= 0 else -y))
 
 
-@njit(fastmath=True, deps=(edge_groups,))
+@njit(fastmath=True, error_model="numpy", deps=(edge_groups,))
 def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
     """Cost of edge parameters q (theta, rho, a, b, log sigma, then three more log sigmas) over one group's
     pixels, those of blur class c at st[c]..st[c]+ct[c], and the Gauss-Newton normal equations (A, g)
@@ -52,7 +70,10 @@ def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
     and n the edge's normal, and q[5:] stay put; with an empty blur_var each class has its own sigma_c =
     exp(q[4 + c]). Each pixel's residual and Jacobian row are scaled by sw[i], the square root of its weight
     (a tone curve undone stretches the noise of some levels: ``tone_curve``). Written with scalar
-    accumulators, one loop per class, so the loops vectorise (the refiner spends most of its time here)."""
+    accumulators, one loop per class from index 0 over a slice (numba's negative-index wrap-around drops
+    out), no libm call (``gauss``) and numpy's error model (no zero-division check, which is an early exit),
+    so that LLVM vectorises the loops, four pixels at a time: the refinement kernel went from 5.35 to 4.3 ms
+    a call on the webcam orbit's frames."""
     c, s = math.cos(q[0]), math.sin(q[0])
     rho, a0, b0 = q[1], q[2], q[3]
     tied = blur_var.shape[0] == N_BLUR
@@ -75,14 +96,16 @@ def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
             sig, w4, col = math.exp(min(max(q[4 + k], -6.0), 3.0)), 1.0, 4 + k
         isig = 1.0 / sig
         a04 = a14 = a24 = a34 = a44 = g4 = 0.0
-        for i in range(st[k], st[k] + ct[k]):
-            z = (c * x[i] + s * y[i] - rho) * isig
+        lo, hi = st[k], st[k] + ct[k]
+        xk, yk, vk, wk = x[lo:hi], y[lo:hi], v[lo:hi], sw[lo:hi]
+        for i in range(ct[k]):
+            z = (c * xk[i] + s * yk[i] - rho) * isig
             phi, Phi = phi_Phi(z)
-            w = sw[i]
-            r = (a0 + b0 * Phi - v[i]) * w
+            w = wk[i]
+            r = (a0 + b0 * Phi - vk[i]) * w
             tot += r * r
             gg = b0 * phi * isig * w
-            j0 = gg * (-s * x[i] + c * y[i])
+            j0 = gg * (-s * xk[i] + c * yk[i])
             j1 = -gg
             j2 = w
             j3 = Phi * w
