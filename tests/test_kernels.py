@@ -170,7 +170,6 @@ def test_levels_kernel_is_the_sorted_quantile(rng):
         assert lo[k] == s[int(0.15 * counts[k])] and hi[k] == s[int(0.85 * counts[k])]
 
 
-
 def test_edge_profile_matches_the_normal_distribution():
     """The edge fit's own exponential and erf (written so that its pixel loop vectorises) against scipy's."""
     from numba import njit
@@ -191,6 +190,7 @@ def test_edge_profile_matches_the_normal_distribution():
     assert np.max(np.abs(got[inside, 0] / norm.pdf(z[inside]) - 1.0)) < 1e-11
     assert np.max(np.abs(got[:, 1] - norm.cdf(z))) < 1.5e-7
     assert np.all(got[~inside, 0] < 1e-8)      # capped: flat beyond six sigmas
+
 
 def test_compiled_undistortion_matches_the_numpy_newton(rng):
     from mapper.camera.rays import undistort_pixels
