@@ -23,12 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import CHI2_2D_2SIGMA, orbit, runs_arg  # noqa: E402
-
-
-
-def _perimeter(c):
-    return np.sum(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1))
+from common import CHI2_2D_2SIGMA, orbit, perimeter_px, runs_arg  # noqa: E402
 
 
 def stats(errs: list[np.ndarray], per: list[float]) -> dict:
@@ -59,7 +54,7 @@ def measure(sim: Path, with_site_blur: bool = True) -> dict:
 
     def add(key, c, T):
         acc[key][0].append(c - T)
-        acc[key][1].append(_perimeter(c) / _perimeter(T) - 1)
+        acc[key][1].append(perimeter_px(c) / perimeter_px(T) - 1)
 
     def frames():
         for k in range(len(truth)):

@@ -24,6 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import perimeter_px  # noqa: E402
+
 SUPERSAMPLE = 8
 INK, PAPER = 0.05, 0.9
 SIZE_PX = 200
@@ -55,9 +58,7 @@ def render(cells: np.ndarray, x0: float, y0: float, module_px: float, sigma_px: 
 
 
 def perimeter_ppm(c: np.ndarray, true: np.ndarray) -> float:
-    def per(q):
-        return np.sum(np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1))
-    return float((per(c) / per(true) - 1.0) * 1e6)
+    return (perimeter_px(c) / perimeter_px(true) - 1.0) * 1e6
 
 
 def cell(camera, sigma_px: float, module_px: float, trials: int, rng: np.random.Generator) -> dict:

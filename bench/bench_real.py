@@ -25,9 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import perimeter_px  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "tests" / "data"
@@ -40,10 +44,6 @@ SETS = {
 METHODS = ("ours", "ours, tone curve undone", "ours, pixel sites alike", "ours, outer edges only", "OpenCV SUBPIX",
            "OpenCV APRILTAG", "OpenCV CONTOUR")
 OURS = 4                  # the first four methods are our refiner's
-
-
-def _perimeter(c: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
 
 
 def _opencv_corners(gray, d, method: str):
@@ -121,8 +121,8 @@ def study(name: str, spec: dict) -> dict:
                     continue
                 q = cv2.perspectiveTransform(marker_obj[i].reshape(-1, 1, 2), Hb).reshape(4, 2) / fx
                 pred = cam.project(np.c_[q, np.ones(4)])
-                side = _perimeter(pred) / 4.0
-                rows[m].append((_perimeter(c) / _perimeter(pred) - 1.0, side,
+                side = perimeter_px(pred) / 4.0
+                rows[m].append((perimeter_px(c) / perimeter_px(pred) - 1.0, side,
                                 float(np.sqrt(np.mean(np.sum((c - pred) ** 2, axis=1))))))
     out = {"frames": len(by_view), "camera_fx": float(fx), "site_blur": refiners["ours"].site_blur.as_json(),
            "tone_curve": refiners["ours, tone curve undone"].tone.as_json()}

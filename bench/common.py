@@ -1,4 +1,5 @@
-"""What the benchmarks share: the camera profiles they run on, and the cached designs and simulated videos.
+"""What the benchmarks share: the camera profiles they run on, the cached designs and simulated videos, and
+the scores more than one of them uses (coverage levels, a marker's perimeter).
 
 Every corner, map and tracking figure is measured on each of CAMERA_RUNS: the linear sensor (the renderer's
 own pixels, which no real camera delivers), the named webcam, phone and filmic profiles, and two cameras drawn
@@ -21,6 +22,16 @@ RAM = [sys.executable, "-m", "estimator.main"]
 # freedom): the "2-sigma coverage" of corners (2D) and of mapped corners and positions (3D)
 CHI2_2D_2SIGMA = 6.18
 CHI2_3D_2SIGMA = 8.02
+
+
+
+def perimeter_px(c) -> float:
+    """The perimeter of the closed polygon c (n,2) px: a marker's corners in order."""
+    import numpy as np
+
+    c = np.asarray(c, float)
+    return float(np.sum(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)))
+
 
 # name: (camera profile, seed)
 CAMERA_RUNS = {"linear": ("linear", 0), "webcam": ("webcam", 0), "phone": ("phone", 0), "filmic": ("filmic", 0),

@@ -189,7 +189,7 @@ def global_columns(P: Problem) -> tuple[np.ndarray, int, int]:
     return cols, G, nI
 
 
-OBS_CHUNK = 4096     # observations whose Jacobians are held at once (about 4.6 KB each with their products)
+OBS_CHUNK = 4096     # observations whose numpy Jacobians are held at once (``cluster_covariance``)
 
 
 def _score(J: np.ndarray, wr: np.ndarray) -> np.ndarray:
@@ -309,7 +309,7 @@ def cluster_covariance(P: Problem, w: np.ndarray, clusters: np.ndarray) -> np.nd
     F = len(P.R_f)
     cols_all, G, nI = global_columns(P)
     bgf = np.zeros((F, G + 1))
-    for o0 in range(0, len(P.obs_f), OBS_CHUNK):             # in chunks, as normal_equations
+    for o0 in range(0, len(P.obs_f), OBS_CHUNK):             # the Jacobians a chunk at a time
         sl = slice(o0, o0 + OBS_CHUNK)
         Q = _rows(P, sl)
         r, _, Jm, Ji = corner_residuals(Q)
