@@ -75,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
     # FFmpeg's own lines on a damaged video ("[mjpeg @ 0x...] overread 8"): fatal ones only; the commands say
     # what the damage means (VideoSource.check_complete)
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")
+    # numpy's and scipy's OpenBLAS each start a thread a core that spins for a while after every call: the
+    # commands' products are small (the heavy loops are compiled), so those threads only take CPU from the
+    # frames' workers (ram map: 0.3-0.4 s of 6.6 s of CPU; the 2000-frame bundle adjustment no slower)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)

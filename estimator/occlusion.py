@@ -17,24 +17,27 @@ from .tracker import Tracker
 MAX_SUBSETS = 10
 
 
-def station_detections(source, tracker: Tracker, frames: set[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """frame -> (ids, refined corners) for the frames asked for."""
+def station_detections(source, tracker: Tracker, frames: set[int]) -> dict[int, tuple]:
+    """frame -> (ids, refined corners (n,4,2) px, their sigma (n,) px, their joint covariance (n,8,8) px^2;
+    the last two None without a refiner) for the frames asked for, as the tracker weighs them."""
     out = {}
     for k, gray in tracker.primed(source):
         if k not in frames:
             continue
         ids, corners = tracker.detect(gray)
+        sigma = cov = None
         if len(ids) and tracker.refiner is not None:
-            refined, ok, _ = tracker.refine(gray, ids, corners)
-            ids, corners = ids[ok], refined[ok]
-        out[k] = (ids, corners)
+            refined, ok, sigma, cov = tracker.refine(gray, ids, corners)
+            ids, corners, sigma, cov = ids[ok], refined[ok], sigma[ok], cov[ok]
+        out[k] = (ids, corners, sigma, cov)
     return out
 
 
-def occlusion_study(dets: dict[int, tuple[np.ndarray, np.ndarray]], frames: list[int], mm: MarkerMap,
+def occlusion_study(dets: dict[int, tuple], frames: list[int], mm: MarkerMap,
                     camera: Camera, rng: np.random.Generator, *, T_true: np.ndarray | None = None) -> dict:
     """Per number of markers n: repeatability and (with T_true, the station's T_cam_map truth) accuracy,
-    over up to MAX_SUBSETS subsets of the markers every frame of the station saw."""
+    over up to MAX_SUBSETS subsets of the markers every frame of the station saw; dets as
+    ``station_detections`` gives them."""
     common = None
     for f in frames:
         s = set(int(i) for i in dets.get(f, (np.zeros(0),))[0])
@@ -50,9 +53,11 @@ def occlusion_study(dets: dict[int, tuple[np.ndarray, np.ndarray]], frames: list
         for subset in combos:
             ts, Rs = [], []
             for f in frames:
-                ids, corners = dets[f]
+                ids, corners, sigma, cov = dets[f]
                 keep = np.isin(ids, subset)
-                est = estimate_pose(ids[keep], corners[keep], mm.corners_m, camera, None)
+                est = estimate_pose(ids[keep], corners[keep], mm.corners_m, camera, None,
+                                    sigma_px=None if sigma is None else sigma[keep],
+                                    corner_cov=None if cov is None else cov[keep])
                 if est is not None:
                     ts.append(est.T_cam_map[:3, 3])
                     Rs.append(est.T_cam_map[:3, :3])

@@ -65,6 +65,42 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray
     T[:3, :3], T[:3, 3] = R, t
     return T, A, r
 
+def refine_pose_gls(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, Wb: np.ndarray, *,
+                    iterations: int = 10, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Weighted least squares from T0 with each marker's corners correlated, compiled (``pose_kernel``): obj
+    (4M,3) map points (m), img (4M,2) px, four a marker in corner order; Wb (M,8,8) each marker's weight,
+    its corners' inverse covariance (relative). Returns (T_cam_map, J^T W J (6,6), residuals (4M,2) px, the
+    weighted sum of squares)."""
+    from estimator.pose_kernel import gls_kernel
+
+    T = np.array(T0, float)
+    R, t, A, r, chi = gls_kernel(np.ascontiguousarray(obj, float), np.ascontiguousarray(img, float),
+                                 np.ascontiguousarray(Wb, float), camera.K, camera.dist14, T[:3, :3].copy(),
+                                 T[:3, 3].copy(), int(iterations), float(tol))
+    T[:3, :3], T[:3, 3] = R, t
+    return T, A, r, float(chi)
+
+
+def block_weights(corner_cov: np.ndarray, sigma_px: np.ndarray | None, w: np.ndarray) -> np.ndarray:
+    """(n,8,8) each marker's weight for ``refine_pose_gls``: the inverse of its corners' covariance (n,8,8)
+    px^2, scaled as ``marker_weights`` scales (w (n,) its result: 1 a coordinate at the median sigma); a
+    marker without one (zero or NaN: unrefined) keeps its independent corners of weight w.
+
+    Why the joint covariance: a marker's four corners come from one homography fit, so their errors are
+    correlated. On the webcam orbit the spread of a marker's size (the mean of its corners' outward errors)
+    is 0.62 of what four independent corners would give, and that of its turn 1.42: weighting the corners as
+    independent overstates how little a marker says about its distance and understates its turn."""
+    C = np.asarray(corner_cov, float)
+    out = w[:, None, None] * np.eye(8)
+    known = np.isfinite(C).all(axis=(1, 2)) & (np.trace(C, axis1=1, axis2=2) > 0)
+    if sigma_px is None or not known.any():
+        return out
+    s = np.asarray(sigma_px, float)
+    s = np.maximum(np.where(np.isfinite(s) & (s > 0), s, DETECTOR_SIGMA_PX), 0.005)
+    out[known] = float(np.median(s)) ** 2 * np.linalg.inv(C[known])      # the median of ``marker_weights``
+    return out
+
+
 def marker_weights(sigma_px: np.ndarray | None, n: int) -> np.ndarray:
     """(n,) relative weights 1/sigma^2 of n markers, 1 at the median sigma (all 1 without sigmas); an
     unknown sigma (NaN) counts as the detector's (``corners.DETECTOR_SIGMA_PX``)."""
@@ -78,7 +114,8 @@ def marker_weights(sigma_px: np.ndarray | None, n: int) -> np.ndarray:
 
 def _per_marker_rms(r: np.ndarray, mids: list[int]) -> dict[int, float]:
     """Each marker's RMS reprojection residual, px; r holds four rows per marker in ``mids`` order."""
-    return {m: float(np.sqrt(np.mean(np.sum(r[4 * k:4 * k + 4] ** 2, axis=1)))) for k, m in enumerate(mids)}
+    rms = np.sqrt(np.mean(np.sum(np.reshape(r, (-1, 4, 2)) ** 2, axis=2), axis=1))
+    return dict(zip(mids, rms.tolist()))
 
 
 def _reproject(T: np.ndarray, obj: np.ndarray, camera: Camera) -> np.ndarray:
@@ -87,14 +124,17 @@ def _reproject(T: np.ndarray, obj: np.ndarray, camera: Camera) -> np.ndarray:
 
 def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, np.ndarray], camera: Camera,
                   T_prev: np.ndarray | None = None, *, sigma_px: np.ndarray | None = None, reject_px: float = 0.15,
-                  sigma_floor_px: float = 0.02) -> PoseEstimate | None:
+                  sigma_floor_px: float = 0.02, corner_cov: np.ndarray | None = None) -> PoseEstimate | None:
     """Pose from every mapped marker in view; markers whose own RMS stands out are dropped and the pose
     solved again (a "blinking" marker, a misdetection, a marker half hidden), one at a time while more than
     two remain. None when no marker of the map is seen.
 
     sigma_px (n,): each marker's corner standard deviation (the refiner's; NaN: a detector's corners among
     refined ones, ``corners.DETECTOR_SIGMA_PX``). Markers weigh
-    by 1/sigma^2, so a small or oblique marker, which comes and goes between frames, moves the pose little."""
+    by 1/sigma^2, so a small or oblique marker, which comes and goes between frames, moves the pose little.
+    corner_cov (n,8,8) px^2: each marker's corners' joint covariance (the refiner's ``corner_cov``); with
+    it the pose is finished by weighted least squares with each marker's corners correlated
+    (``block_weights``) and its covariance is that fit's."""
     import cv2
 
     use = [i for i, m in enumerate(ids) if int(m) in map_corners]
@@ -103,7 +143,9 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
     mids = [int(ids[i]) for i in use]
     obj = np.vstack([map_corners[m] for m in mids])
     img = np.vstack([corners[i] for i in use]).astype(float)
-    wts = np.repeat(marker_weights(None if sigma_px is None else np.asarray(sigma_px, float)[use], len(use)), 4)
+    sig_use = None if sigma_px is None else np.asarray(sigma_px, float)[use]
+    wts = np.repeat(marker_weights(sig_use, len(use)), 4)
+    Wb = None if corner_cov is None else block_weights(np.asarray(corner_cov, float)[use], sig_use, wts[::4])
     if T_prev is None:
         ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist,
                                       flags=cv2.SOLVEPNP_SQPNP if len(obj) > 4 else cv2.SOLVEPNP_IPPE)
@@ -147,9 +189,15 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
         obj = np.delete(obj, slice(4 * k, 4 * k + 4), axis=0)
         img = np.delete(img, slice(4 * k, 4 * k + 4), axis=0)
         wts = np.delete(wts, slice(4 * k, 4 * k + 4))
+        Wb = None if Wb is None else np.delete(Wb, k, axis=0)
         T, A, r = refit if refit is not None else refine_pose(obj, img, camera, T, weights=wts)
     n_res = r.size
-    s2 = max(float(np.sum(wts[:, None] * r * r)) / max(n_res - 6, 1), sigma_floor_px ** 2)
+    if Wb is not None:
+        T, A, r, chi = refine_pose_gls(obj, img, camera, T, Wb)
+        per = _per_marker_rms(r, mids)
+    else:
+        chi = float(np.sum(wts[:, None] * r * r))
+    s2 = max(chi / max(n_res - 6, 1), sigma_floor_px ** 2)
     cov = np.linalg.pinv(A) * s2
     rms = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
     return PoseEstimate(T, cov, rms, per, tuple(mids), tuple(rejected))

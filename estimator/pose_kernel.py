@@ -1,4 +1,5 @@
-"""The pose Levenberg-Marquardt of ``pnp.refine_pose`` as one compiled loop (numba), for speed.
+"""The pose Levenberg-Marquardt of ``pnp.refine_pose`` as one compiled loop (numba), for speed, and its
+weighted least-squares finish with each marker's corners correlated (``pnp.refine_pose_gls``).
 
 Huber-weighted (``mapper.solve.robust``) reprojection residuals of map points through the pinhole + OpenCV
 distortion model (compiled once, in ``mapper.camera.undistort_kernel.project_one``), rotation updated on the
@@ -112,7 +113,79 @@ def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
     return R, t, A, r
 
 
+def _pose_gls(obj, img, Wb, K, d, R0, t0, iterations, tol):
+    """Gauss-Newton with Levenberg damping on every marker's four corners at once, weighted by Wb (M,8,8),
+    each marker's inverse corner covariance (obj, img: 4 M points, four a marker in corner order; rows of a
+    block x0 y0 x1 y1 ...). No robust weight: it refines a pose whose outliers are already out. Returns (R,
+    t, J^T W J (6,6) at the solution, residuals (4M,2), r^T W r)."""
+    n = obj.shape[0]
+    M = n // 4
+    R, t = R0.copy(), t0.copy()
+    r, J = np.empty((n, 2)), np.empty((n, 2, 6))
+    rn, Jn = np.empty((n, 2)), np.empty((n, 2, 6))
+    _residuals(R, t, obj, img, K, d, r, J)
+    cost = _block_cost(r, Wb, M)
+    lam = 1e-6
+    for _ in range(iterations):
+        A, g = _block_normal(r, J, Wb, M)
+        D = A.copy()
+        for a in range(6):
+            D[a, a] += lam * A[a, a] + 1e-12
+        step = -solve(D, g)
+        Rn = matmul(_rodrigues(step[:3]), R)
+        tn = t + step[3:]
+        _residuals(Rn, tn, obj, img, K, d, rn, Jn)
+        cn = _block_cost(rn, Wb, M)
+        if cn <= cost:
+            R, t, cost = Rn, tn, cn
+            r[:, :] = rn
+            J[:, :, :] = Jn
+            lam = max(lam * 0.3, 1e-9)
+            if np.max(np.abs(step)) < tol:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    A, g = _block_normal(r, J, Wb, M)
+    return R, t, A, r, cost
+
+
+def _block_cost(r, Wb, M):
+    c = 0.0
+    for m in range(M):
+        for a in range(8):
+            ra = r[4 * m + a // 2, a % 2]
+            for b in range(8):
+                c += ra * Wb[m, a, b] * r[4 * m + b // 2, b % 2]
+    return c
+
+
+def _block_normal(r, J, Wb, M):
+    """(J^T W J (6,6), J^T W r (6,)) over the markers' blocks."""
+    A = np.zeros((6, 6))
+    g = np.zeros(6)
+    WJ = np.empty((8, 6))
+    for m in range(M):
+        for a in range(8):
+            for k in range(6):
+                acc = 0.0
+                for b in range(8):
+                    acc += Wb[m, a, b] * J[4 * m + b // 2, b % 2, k]
+                WJ[a, k] = acc
+        for a in range(8):
+            ia, ra = 4 * m + a // 2, a % 2
+            for k in range(6):
+                g[k] += WJ[a, k] * r[ia, ra]
+                for q in range(6):
+                    A[k, q] += J[ia, ra, k] * WJ[a, q]
+    return A, g
+
+
 DEPS = (undistort_kernel, robust, small_linalg)
 _residuals = njit(_residuals, deps=DEPS)
 _rodrigues = njit(_rodrigues, deps=(small_linalg,))
 pose_kernel = njit(_pose_lm, deps=DEPS)
+_block_cost = njit(_block_cost)
+_block_normal = njit(_block_normal)
+gls_kernel = njit(_pose_gls, deps=DEPS)

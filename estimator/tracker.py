@@ -118,11 +118,11 @@ class Tracker:
         return self.grid.ids[idx[good]], uv[good]
 
     def refine(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, *, predicted: bool = False):
-        """(edge-refined corners, which markers refined, each marker's corner sigma px (NaN if not refined));
-        the refiner repeats its passes until the corners settle, and ``predicted`` corners are close enough to
-        skip its coarse first pass."""
+        """(edge-refined corners, which markers refined, each marker's corner sigma px (NaN if not refined),
+        its corners' joint covariance (n,8,8) px^2 (zero if not)); the refiner repeats its passes until the
+        corners settle, and ``predicted`` corners are close enough to skip its coarse first pass."""
         r = self.refiner.measure(gray, ids, corners, predicted=predicted)
-        return r.corners, r.ok, r.sigma_px
+        return r.corners, r.ok, r.sigma_px, r.corner_cov
 
     def track(self, k: int, gray: np.ndarray) -> FrameResult:
         res = None
@@ -151,19 +151,20 @@ class Tracker:
 
     def _solve(self, k, gray, ids, corners, T_start, *, predicted: bool) -> FrameResult:
         if len(ids) and self.refiner is not None:
-            refined, ok, sigma = self.refine(gray, ids, corners, predicted=predicted)
+            refined, ok, sigma, ccov = self.refine(gray, ids, corners, predicted=predicted)
             if predicted or ok.sum() >= 3:
                 # OpenCV's own corners are off by tenths of a pixel: they would only pull the pose away
-                ids, corners, sigma = ids[ok], refined[ok], sigma[ok]
+                ids, corners, sigma, ccov = ids[ok], refined[ok], sigma[ok], ccov[ok]
             else:
                 corners = np.where(ok[:, None, None], refined, corners)
         else:
-            sigma = np.full(len(ids), np.nan)
-        pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, T_start, sigma_px=sigma) \
-            if len(ids) else None
+            sigma, ccov = np.full(len(ids), np.nan), None
+        pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, T_start, sigma_px=sigma,
+                             corner_cov=ccov) if len(ids) else None
         if pose is not None and pose.rms_px > 1.0 and T_start is not None:
             # the target moved away from the last pose: start afresh and keep the better solution
-            fresh = estimate_pose(ids, corners, self.map.corners_m, self.camera, None, sigma_px=sigma)
+            fresh = estimate_pose(ids, corners, self.map.corners_m, self.camera, None, sigma_px=sigma,
+                                  corner_cov=ccov)
             if fresh is not None and fresh.rms_px < pose.rms_px:
                 pose = fresh
         if pose is not None and self.grid is not None and not predicted:
@@ -174,6 +175,7 @@ class Tracker:
             steep = (rows >= 0) & (angles > MAX_VIEW_ANGLE_DEG)
             if steep.any() and (~steep).sum() >= 3:
                 ids, corners, sigma = ids[~steep], corners[~steep], sigma[~steep]
+                ccov = None if ccov is None else ccov[~steep]
                 pose = estimate_pose(ids, corners, self.map.corners_m, self.camera, pose.T_cam_map,
-                                     sigma_px=sigma) or pose
+                                     sigma_px=sigma, corner_cov=ccov) or pose
         return FrameResult(k, ids, corners, pose, predicted)

@@ -144,3 +144,94 @@ def test_two_markers_that_disagree_are_both_rejected(scene, rng):
     pose = estimate_pose(ids, corners, mm.corners_m, cam)
     assert set(pose.rejected_ids) == set(int(b) for b in bad)
     assert np.linalg.norm(pose.T_cam_map[:3, 3] - T[:3, 3]) * 1000 < 0.3
+
+
+def _markers_on_a_cube(n_markers: int, side_m: float = 0.088) -> tuple[dict[int, np.ndarray], np.ndarray]:
+    """Map corners (id -> (4,3) m) of markers on the faces of a 0.3 m cube, and the cube's centre."""
+    normals = [(0, 0, -1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)]
+    out = {}
+    for k in range(n_markers):
+        n = np.array(normals[k % len(normals)], float)
+        a = np.cross(n, [0.3, 0.5, 0.8])
+        a /= np.linalg.norm(a)
+        b = np.cross(n, a)
+        c = 0.15 * n + 0.06 * (k // len(normals)) * a
+        h = side_m / 2
+        out[k] = np.array([c - h * a - h * b, c + h * a - h * b, c + h * a + h * b, c - h * a + h * b])
+    return out, np.zeros(3)
+
+
+def test_gls_pose_is_the_whitened_least_squares_solution(rng):
+    from scipy.optimize import least_squares
+
+    from estimator.pnp import refine_pose_gls
+    from tests import oracles
+
+    cam = thesis_webcam()
+    corners_m, _ = _markers_on_a_cube(4)
+    obj = np.vstack([corners_m[k] for k in range(4)])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_from_r([2.5, -0.3, 0.2]), [0.02, -0.03, 1.5]
+    L = [np.tril(rng.normal(0, 0.3, (8, 8)), -1) + np.diag(rng.uniform(0.5, 1.5, 8)) for _ in range(4)]
+    Wb = np.array([np.linalg.inv(l @ l.T) for l in L])          # weights: the inverse covariances
+    img = cam.project(obj @ T[:3, :3].T + T[:3, 3]) + 0.05 * np.concatenate(
+        [(l @ rng.normal(size=8)).reshape(4, 2) for l in L])
+    T0 = T.copy()
+    T0[:3, 3] += [0.001, 0.002, -0.01]
+    Tg, A, r, chi = refine_pose_gls(obj, img, cam, T0, Wb)
+    Ws = [np.linalg.cholesky(w).T for w in Wb]                  # r^T W r = |U r|^2 with W = U^T U
+
+    def whitened(x):
+        Tx = T0.copy()
+        Tx[:3, :3], Tx[:3, 3] = R_from_r(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:]
+        res, _ = oracles._pose_residuals(Tx, obj, img, cam.K, cam.dist14)
+        return np.concatenate([Ws[k] @ res[4 * k:4 * k + 4].ravel() for k in range(4)])
+
+    x = least_squares(whitened, np.zeros(6), xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    Tl = T0.copy()
+    Tl[:3, :3], Tl[:3, 3] = R_from_r(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:]
+    np.testing.assert_allclose(Tg[:3, 3], Tl[:3, 3], atol=1e-9)
+    np.testing.assert_allclose(Tg[:3, :3], Tl[:3, :3], atol=1e-9)
+    res, J = oracles._pose_residuals(Tg, obj, img, cam.K, cam.dist14)
+    np.testing.assert_allclose(r, res, atol=1e-9)
+    assert chi == pytest.approx(sum(res[4 * k:4 * k + 4].ravel() @ Wb[k] @ res[4 * k:4 * k + 4].ravel()
+                                    for k in range(4)), rel=1e-9)
+    Jb = J.reshape(4, 8, 6)
+    np.testing.assert_allclose(A, sum(Jb[k].T @ Wb[k] @ Jb[k] for k in range(4)), rtol=1e-9)
+
+
+def test_pose_covariance_follows_correlated_corner_errors(rng):
+    """Corners of one marker err together (one homography fit makes them): drawn with such a covariance, the
+    spread of the target centre's error along each axis of the reported covariance is what it reports (two
+    markers, so each marker's size sets the distance; corners taken as independent report 2x the spread
+    along the line of sight there)."""
+    from estimator.pnp import estimate_pose
+
+    cam = thesis_webcam()
+    corners_m, centre = _markers_on_a_cube(2)
+    ids = np.array(sorted(corners_m))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_from_r([2.6, 0.3, -0.2]), [0.05, -0.02, 1.6]
+    true_px = np.array([cam.project(corners_m[i] @ T[:3, :3].T + T[:3, 3]) for i in ids])
+    # per marker: the four corners' outward (size) errors anti-correlated, their turns correlated, as the
+    # refiner's homography fits give them (``pnp.block_weights``), at 0.02-0.06 px a coordinate
+    covs = []
+    for k in range(len(ids)):
+        c = true_px[k].mean(axis=0)
+        out = (true_px[k] - c) / np.linalg.norm(true_px[k] - c, axis=1)[:, None]
+        size = np.concatenate(out) / 2.0
+        turn = np.concatenate(np.c_[-out[:, 1], out[:, 0]]) / 2.0
+        covs.append(rng.uniform(0.02, 0.06) ** 2 * (np.eye(8) - 0.8 * np.outer(size, size)
+                                                    + 0.8 * np.outer(turn, turn)))
+    covs = np.array(covs)
+    chol = np.linalg.cholesky(covs)
+    sigma = np.sqrt(np.trace(covs, axis1=1, axis2=2) / 8.0)
+    errors, reported = [], []
+    for _ in range(400):
+        noisy = true_px + np.einsum("kab,kb->ka", chol, rng.normal(size=(len(ids), 8))).reshape(-1, 4, 2)
+        pose = estimate_pose(ids, noisy, corners_m, cam, T, sigma_px=sigma, corner_cov=covs)
+        errors.append(pose.T_cam_map[:3, :3] @ centre + pose.T_cam_map[:3, 3] - (T[:3, :3] @ centre + T[:3, 3]))
+        reported.append(point_covariance(pose.T_cam_map, pose.cov, centre))
+    w, V = np.linalg.eigh(np.mean(reported, axis=0))
+    ratio = np.var(np.array(errors) @ V, axis=0) / w
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio

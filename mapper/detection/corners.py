@@ -90,7 +90,8 @@ class Refinement:
     reason (n,) why a marker was not refined (REASONS; 0 where it was), module_px (n,) its smallest module;
     log_blur (n,G,N_BLUR) each edge group's fitted log blur of each pixel site, site_pixels (n,G,N_BLUR)
     its pixels there and edge_rss (n,G) its fit's sum of squared residuals, grey levels^2 (zero where not
-    fitted; ``site_blur`` reads them)."""
+    fitted; ``site_blur`` reads them); corner_cov (n,8,8) px^2 the four corners' joint covariance (x0 y0 x1
+    y1 ..., zero where not refined), of which ``covariance`` holds the diagonal blocks."""
 
     corners: np.ndarray
     ok: np.ndarray
@@ -103,6 +104,7 @@ class Refinement:
     log_blur: np.ndarray
     site_pixels: np.ndarray
     edge_rss: np.ndarray
+    corner_cov: np.ndarray
 
     @property
     def sigma_px(self) -> np.ndarray:
@@ -212,7 +214,7 @@ class EdgeRefiner:
         if n == 0:
             return Refinement(corners, np.zeros(0, bool), np.zeros((0, 4, 2, 2)), np.zeros((0, 4)), np.zeros(0),
                               np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), priors[..., 2:],
-                              site_pixels, edge_rss)
+                              site_pixels, edge_rss, np.zeros((0, 8, 8)))
         fx = float(self.camera.K[0, 0])
         H, W = gray.shape[:2]
         # each marker's homography (marker modules -> undistorted px x fx), its smallest module in the image
@@ -224,7 +226,7 @@ class EdgeRefiner:
                                        mods, boxes)
         ok = reason == 0
         out = corners.copy()
-        bias, chi2, cov = np.zeros((n, 4)), np.zeros(n), np.zeros((n, 4, 2, 2))
+        bias, chi2, cov = np.zeros((n, 4)), np.zeros(n), np.zeros((n, 8, 8))
         passes = np.zeros(n, np.int64)
         tried = ok.copy()
         if ok.any():
@@ -255,10 +257,11 @@ class EdgeRefiner:
                 ok &= ~far
                 out[far] = corners[far]
         reason[tried & ~ok] = REASON_FIT
-        cov = cov + SIGMA_FLOOR_PX ** 2 * np.eye(2)
-        return Refinement(out, ok, np.where(ok[:, None, None, None], cov, 0.0), np.where(ok[:, None], bias, 0.0),
+        cov = np.where(ok[:, None, None], cov + SIGMA_FLOOR_PX ** 2 * np.eye(8), 0.0)
+        blocks = np.stack([cov[:, 2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(4)], axis=1)
+        return Refinement(out, ok, blocks, np.where(ok[:, None], bias, 0.0),
                           np.where(ok, chi2, 0.0), passes, reason, mods, priors[..., 2:],
-                          np.where(ok[:, None, None], site_pixels, 0), np.where(ok[:, None], edge_rss, 0.0))
+                          np.where(ok[:, None, None], site_pixels, 0), np.where(ok[:, None], edge_rss, 0.0), cov)
 
     def _lut(self, given: np.ndarray | None, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The tone curve's tables for the kernel, (level, sqrt weight) of each grey level: ``given`` (the

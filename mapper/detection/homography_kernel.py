@@ -132,8 +132,11 @@ def corners_of(H, m, out):
 
 @njit(deps=DEPS)
 def corner_covariance(H, JtJ, chi2, m):
-    """(4,2,2) covariance of the four corners (undistorted px) from the homography's part of the solve's
-    normal equations, scaled up by the residuals when they exceed their model (chi2 > 1)."""
+    """(8,8) covariance of the four corners' coordinates (undistorted px; x0 y0 x1 y1 ... in corner order)
+    from the homography's part of the solve's normal equations, scaled up by the residuals when they exceed
+    their model (chi2 > 1). The corners of one marker are correlated (they come from one homography): on
+    the webcam orbit the spread of a marker's size (the mean of its corners' outward errors) is 0.62 of
+    what independent corners would give, the spread of its turn (the mean of their tangential errors) 1.42."""
     cov_q = inv(JtJ)[:8, :8] * max(chi2, 1.0)
     base = np.zeros((4, 2))
     corners_of(H, m, base)
@@ -152,9 +155,4 @@ def corner_covariance(H, JtJ, chi2, m):
         for i in range(4):
             Jc[2 * i, p] = (moved[i, 0] - base[i, 0]) / h
             Jc[2 * i + 1, p] = (moved[i, 1] - base[i, 1]) / h
-    C = matmul(matmul(Jc, cov_q), Jc.T.copy())
-    out = np.zeros((4, 2, 2))
-    for i in range(4):
-        out[i, 0, 0], out[i, 0, 1] = C[2 * i, 2 * i], C[2 * i, 2 * i + 1]
-        out[i, 1, 0], out[i, 1, 1] = C[2 * i + 1, 2 * i], C[2 * i + 1, 2 * i + 1]
-    return out
+    return matmul(matmul(Jc, cov_q), Jc.T.copy())

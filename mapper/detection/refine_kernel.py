@@ -41,15 +41,15 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     weight (a tone curve undone: ``tone_curve``; empty: the grey level, weight 1). params: (min_pixels, reject,
     max_chi2, level_tolerance); blur_var: the blur classes' variances
     (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
-    before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, corner covariance (4,2,2), the groups'
-    (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
+    before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, the corners' covariance (8,8), the
+    groups' (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
     squared residuals (G,)). Each edge's line starts where H puts it, every pass: starting it at its offset
     from H's line in the pass before saved 4 % of the refinement, but moved real webcams' sharp edges (their
     fit's minimum is shallow across a pixel) by 50-400 ppm of perimeter with no gain against the board's
     saddle points (``bench_real.py``), so it was not kept."""
     min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
     G = 4 * (m - 1)
-    fail = (False, H, np.zeros(4), 0.0, np.zeros((4, 2, 2)), prior, np.zeros((G, N_BLUR), np.int64), np.zeros(G))
+    fail = (False, H, np.zeros(4), 0.0, np.zeros((8, 8)), prior, np.zeros((G, N_BLUR), np.int64), np.zeros(G))
     Hinv = inv3(H)
     Gr = np.empty(nc, np.int64)
     B = np.empty(nc)
@@ -165,13 +165,13 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
     priors (n,G,NP-2) each marker's edge levels and log blurs to start from (NaN: none; a tracked marker's
     from the frame before), and its result; site_pixels (n,G,N_BLUR) and edge_rss (n,G) out: each edge's
     pixels of each blur class and its fit's sum of squared residuals in the last pass. Returns (bias (n,4)
-    px, chi2 (n,), corner covariance (n,4,2,2) undistorted px^2, passes (n,) int)."""
+    px, chi2 (n,), corner covariance (n,8,8) undistorted px^2, passes (n,) int)."""
     tables, wides, wide_areas = bank
     n = Hs.shape[0]
     m = int(round(tables.shape[1] * TABLE_STEP)) - 2
     bias = np.zeros((n, 4))
     chi2 = np.zeros(n)
-    cov = np.zeros((n, 4, 2, 2))
+    cov = np.zeros((n, 8, 8))
     passes = np.zeros(n, np.int64)
     before = np.zeros((4, 2))
     after = np.zeros((4, 2))
@@ -209,8 +209,8 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
                 moved = max(moved, math.hypot(after[c, 0] - before[c, 0], after[c, 1] - before[c, 1]))
             # a move within twice the corners' own noise is the noise: another pass cannot do better
             sigma = 0.0
-            for c in range(4):
-                sigma += cov[i, c, 0, 0] + cov[i, c, 1, 1]
+            for c in range(8):
+                sigma += cov[i, c, c]
             noise = math.sqrt(sigma / 8.0)
             if (p > 0 and moved < max(settle, 2.0 * noise)) or (p == 0 and moved < settle_first):
                 break
