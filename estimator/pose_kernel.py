@@ -59,6 +59,23 @@ def _rodrigues(w):
     return np.eye(3) + math.sin(th) * Kx + (1.0 - math.cos(th)) * matmul(Kx, Kx)
 
 
+def _trial(A, g, lam, R, t):
+    """The Levenberg-damped Gauss-Newton step from (R, t) on normal equations (A, g): (R', t', step)."""
+    D = A.copy()
+    for a in range(6):
+        D[a, a] += lam * A[a, a] + 1e-12
+    step = -solve(D, g)
+    return matmul(_rodrigues(step[:3]), R), t + step[3:], step
+
+
+def _next_lambda(lam, accepted, step, tol):
+    """The damping after a trial step, and whether to stop: the step was accepted and is under ``tol``, or
+    the damping has grown past any use."""
+    if accepted:
+        return max(lam * 0.3, 1e-9), np.max(np.abs(step)) < tol
+    return lam * 10.0, lam * 10.0 > 1e6
+
+
 def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
     """Returns (R, t, J^T W J (6,6) at the solution with the points' weights ``wts`` (n,), residuals (n,2));
     see pnp.refine_pose. The Huber weight acts on each residual scaled by the square root of its weight."""
@@ -83,12 +100,7 @@ def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
                     g[a] += wa * r[i, row]
                     for b in range(6):
                         A[a, b] += wa * J[i, row, b]
-        D = A.copy()
-        for a in range(6):
-            D[a, a] += lam * A[a, a] + 1e-12
-        step = -solve(D, g)
-        Rn = matmul(_rodrigues(step[:3]), R)
-        tn = t + step[3:]
+        Rn, tn, step = _trial(A, g, lam, R, t)
         _residuals(Rn, tn, obj, img, K, d, rn, Jn)
         cn = 0.0
         for i in range(n):
@@ -97,13 +109,9 @@ def _pose_lm(obj, img, wts, K, d, R0, t0, delta_px, iterations, tol):
             R, t = Rn, tn
             r[:, :] = rn
             J[:, :, :] = Jn
-            lam = max(lam * 0.3, 1e-9)
-            if np.max(np.abs(step)) < tol:
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e6:
-                break
+        lam, stop = _next_lambda(lam, cn < cost, step, tol)
+        if stop:
+            break
     A = np.zeros((6, 6))
     for i in range(n):
         for row in range(2):
@@ -128,25 +136,17 @@ def _pose_gls(obj, img, Wb, K, d, R0, t0, iterations, tol):
     lam = 1e-6
     for _ in range(iterations):
         A, g = _block_normal(r, J, Wb, M)
-        D = A.copy()
-        for a in range(6):
-            D[a, a] += lam * A[a, a] + 1e-12
-        step = -solve(D, g)
-        Rn = matmul(_rodrigues(step[:3]), R)
-        tn = t + step[3:]
+        Rn, tn, step = _trial(A, g, lam, R, t)
         _residuals(Rn, tn, obj, img, K, d, rn, Jn)
         cn = _block_cost(rn, Wb, M)
-        if cn <= cost:
+        better = cn <= cost
+        if better:
             R, t, cost = Rn, tn, cn
             r[:, :] = rn
             J[:, :, :] = Jn
-            lam = max(lam * 0.3, 1e-9)
-            if np.max(np.abs(step)) < tol:
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e6:
-                break
+        lam, stop = _next_lambda(lam, better, step, tol)
+        if stop:
+            break
     A, g = _block_normal(r, J, Wb, M)
     return R, t, A, r, cost
 
@@ -185,6 +185,8 @@ def _block_normal(r, J, Wb, M):
 DEPS = (undistort_kernel, robust, small_linalg)
 _residuals = njit(_residuals, deps=DEPS)
 _rodrigues = njit(_rodrigues, deps=(small_linalg,))
+_trial = njit(_trial, deps=(small_linalg,))
+_next_lambda = njit(_next_lambda)
 pose_kernel = njit(_pose_lm, deps=DEPS)
 _block_cost = njit(_block_cost)
 _block_normal = njit(_block_normal)
