@@ -65,6 +65,7 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray
     T[:3, :3], T[:3, 3] = R, t
     return T, A, r
 
+
 def refine_pose_gls(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.ndarray, Wb: np.ndarray, *,
                     iterations: int = 10, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Weighted least squares from T0 with each marker's corners correlated, compiled (``pose_kernel``): obj

@@ -152,6 +152,7 @@ def _pose_gls(obj, img, Wb, K, d, R0, t0, iterations, tol):
 
 
 def _block_cost(r, Wb, M):
+    """r^T W r over the markers' blocks."""
     c = 0.0
     for m in range(M):
         for a in range(8):
