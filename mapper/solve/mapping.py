@@ -142,9 +142,11 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
     del views, edges          # not needed past the initial map
     t_init = time.perf_counter()
 
-    decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg)
+    # each frame's pose from the initial map, once: the intrinsics test's two fits and the map's start there
+    starts = {f: frame_pose(camera, ids, c, poses, cfg.marker_m) for f, ids, c, _ in frames}
+    decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg, starts)
     t_decide = time.perf_counter()
-    P, used = _problem(frames, camera, poses, marker_ids, root, cfg, decision.refine)
+    P, used = _problem(frames, camera, poses, marker_ids, root, cfg, decision.refine, starts)
     P, total_it = _robust_solve(P, cfg, progress)
     r = bundle.corner_residuals(P, jacobians=False)
     norms = np.linalg.norm(r, axis=-1)                                   # px
@@ -185,13 +187,15 @@ def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def _problem(frames, camera: Camera, poses: dict[int, np.ndarray], marker_ids: list[int], root: int,
-             cfg: MapperConfig, refine_intrinsics: bool) -> tuple[bundle.Problem, list[int]]:
+             cfg: MapperConfig, refine_intrinsics: bool,
+             starts: dict[int, np.ndarray | None]) -> tuple[bundle.Problem, list[int]]:
     """The bundle adjustment over ``frames`` (frame, ids, corners, sigma_px) from the initial marker poses,
-    each frame posed from them; returns it and the frames it holds."""
+    each frame starting from its pose in ``starts`` (``frame_pose`` from them; None: left out); returns it
+    and the frames it holds."""
     m_index = {m: i for i, m in enumerate(marker_ids)}
     R_f, t_f, obs_f, obs_m, uv, sig, used = [], [], [], [], [], [], []
     for f, ids, c, s in frames:
-        T = frame_pose(camera, ids, c, poses, cfg.marker_m)
+        T = starts[f]
         if T is None:
             continue
         k = len(used)
@@ -236,8 +240,10 @@ def _robust_solve(P: bundle.Problem, cfg: MapperConfig, progress=None) -> tuple[
     return P, total_it
 
 
-def _decide_intrinsics(frames, camera: Camera, poses, marker_ids, root, cfg: MapperConfig) -> IntrinsicsDecision:
-    """``cfg.intrinsics`` as asked, or for "auto" by held-out frames (``intrinsics``)."""
+def _decide_intrinsics(frames, camera: Camera, poses, marker_ids, root, cfg: MapperConfig,
+                       starts: dict[int, np.ndarray | None]) -> IntrinsicsDecision:
+    """``cfg.intrinsics`` as asked, or for "auto" by held-out frames (``intrinsics``); starts as in
+    ``_problem``."""
     if cfg.intrinsics != "auto":
         return IntrinsicsDecision(cfg.intrinsics == "refine", cfg.intrinsics)
     if len(frames) < MIN_FRAMES:
@@ -252,7 +258,7 @@ def _decide_intrinsics(frames, camera: Camera, poses, marker_ids, root, cfg: Map
         test.append((f, ids[keep], c[keep], observation_weights(np.asarray(s, float)[keep])))
     scores = {}
     for refine in (False, True):
-        P, _ = _problem(train, camera, poses, marker_ids, root, cfg, refine)
+        P, _ = _problem(train, camera, poses, marker_ids, root, cfg, refine, starts)
         P, _ = _robust_solve(P, cfg)
         cam = Camera(camera.width, camera.height, P.K, _dist_back(camera, P.dist)) if refine else camera
         scores[refine] = held_out_rms_px(test, {m: _T(P.R_m[i], P.t_m[i]) for i, m in enumerate(marker_ids)}, cam,
