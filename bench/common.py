@@ -24,7 +24,6 @@ CHI2_2D_2SIGMA = 6.18
 CHI2_3D_2SIGMA = 8.02
 
 
-
 def perimeter_px(c) -> float:
     """The perimeter of the closed polygon c (n,2) px: a marker's corners in order."""
     import numpy as np

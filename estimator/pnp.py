@@ -82,10 +82,11 @@ def refine_pose_gls(obj: np.ndarray, img: np.ndarray, camera: Camera, T0: np.nda
     return T, A, r, float(chi)
 
 
-def block_weights(corner_cov: np.ndarray, sigma_px: np.ndarray | None, w: np.ndarray) -> np.ndarray:
-    """(n,8,8) each marker's weight for ``refine_pose_gls``: the inverse of its corners' covariance (n,8,8)
-    px^2, scaled as ``marker_weights`` scales (w (n,) its result: 1 a coordinate at the median sigma); a
-    marker without one (zero or NaN: unrefined) keeps its independent corners of weight w.
+def block_weights(corner_cov: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(n,8,8) each marker's weight for ``refine_pose_gls``: its ``marker_weights`` weight w (n,) spread over
+    its eight corner coordinates by their joint covariance (n,8,8) px^2, w (tr C / 8) C^-1 (w I when C is
+    independent and isotropic, as ``marker_weights`` takes it); a marker without one (zero or NaN:
+    unrefined) keeps its independent corners, w I.
 
     Why the joint covariance: a marker's four corners come from one homography fit, so their errors are
     correlated. On the webcam orbit the spread of a marker's size (the mean of its corners' outward errors)
@@ -93,12 +94,9 @@ def block_weights(corner_cov: np.ndarray, sigma_px: np.ndarray | None, w: np.nda
     independent overstates how little a marker says about its distance and understates its turn."""
     C = np.asarray(corner_cov, float)
     out = w[:, None, None] * np.eye(8)
-    known = np.isfinite(C).all(axis=(1, 2)) & (np.trace(C, axis1=1, axis2=2) > 0)
-    if sigma_px is None or not known.any():
-        return out
-    s = np.asarray(sigma_px, float)
-    s = np.maximum(np.where(np.isfinite(s) & (s > 0), s, DETECTOR_SIGMA_PX), 0.005)
-    out[known] = float(np.median(s)) ** 2 * np.linalg.inv(C[known])      # the median of ``marker_weights``
+    tr = np.trace(C, axis1=1, axis2=2)
+    known = np.isfinite(C).all(axis=(1, 2)) & (tr > 0)
+    out[known] = (w[known] * tr[known] / 8.0)[:, None, None] * np.linalg.inv(C[known])
     return out
 
 
@@ -144,9 +142,8 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
     mids = [int(ids[i]) for i in use]
     obj = np.vstack([map_corners[m] for m in mids])
     img = np.vstack([corners[i] for i in use]).astype(float)
-    sig_use = None if sigma_px is None else np.asarray(sigma_px, float)[use]
-    wts = np.repeat(marker_weights(sig_use, len(use)), 4)
-    Wb = None if corner_cov is None else block_weights(np.asarray(corner_cov, float)[use], sig_use, wts[::4])
+    wts = np.repeat(marker_weights(None if sigma_px is None else np.asarray(sigma_px, float)[use], len(use)), 4)
+    Wb = None if corner_cov is None else block_weights(np.asarray(corner_cov, float)[use], wts[::4])
     if T_prev is None:
         ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist,
                                       flags=cv2.SOLVEPNP_SQPNP if len(obj) > 4 else cv2.SOLVEPNP_IPPE)
