@@ -8,7 +8,7 @@ SUDO   := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 # browser tests of ram view, driven by playwright).
 DEBS   := poppler-utils prusa-slicer chromium
 
-.PHONY: demo test test-fast debs clean bench pyc
+.PHONY: demo test test-fast debs clean bench pyc kernels
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,18 +26,23 @@ debs:
 pyc: $(STAMP)
 	$(PY) -m compileall -q ramdesign mapper estimator
 
-demo: $(STAMP) pyc
+# numba's machine code for every kernel, compiled once on a short simulated run (about a minute on a fresh
+# machine, seconds after): no command's first run pays for it, and no demo reports it as mapping time.
+kernels: pyc
+	$(PY) -m mapper.warm
+
+demo: $(STAMP) kernels
 	mkdir -p outputs
 	$(VENV)/bin/ram demo --out outputs/demo --force
 
-test: $(STAMP) debs pyc
+test: $(STAMP) debs kernels
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 # The inner loop: everything but the tests marked slow (CAD, rendered videos, PDFs), under a minute.
-test-fast: $(STAMP) pyc
+test-fast: $(STAMP) kernels
 	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
 
-bench: $(STAMP) pyc
+bench: $(STAMP) kernels
 	$(PY) bench/run_all.py
 
 clean:

@@ -19,6 +19,7 @@ from types import ModuleType
 
 import numba
 
+_CACHE_DIRS: set[str] = set()       # every cache folder a kernel imported so far uses
 
 def _cache_dir(files: list[str]) -> str:
     h = hashlib.sha256()
@@ -38,8 +39,17 @@ def njit(fn=None, *, deps: tuple[ModuleType, ...] = (), **options):
         files = [inspect.getsourcefile(f)] + [inspect.getsourcefile(m) for m in deps]
         old = numba.config.CACHE_DIR
         numba.config.CACHE_DIR = _cache_dir(files)      # read once, when the dispatcher sets up its cache
+        _CACHE_DIRS.add(numba.config.CACHE_DIR)
         try:
             return numba.njit(cache=True, nogil=True, **options)(f)
         finally:
             numba.config.CACHE_DIR = old
     return wrap if fn is None else wrap(fn)
+
+
+def cold_kernels() -> bool:
+    """Whether some kernel imported so far has nothing cached yet, so that its first call compiles (40-60 s
+    for all of them on a fresh machine; ``python -m mapper.warm`` does it once). A cache folder holds the
+    kernels of one file with one set of dependencies and gets an index (``.nbi``) per compiled kernel, so an
+    empty or missing folder is a file whose kernels were never compiled against these sources."""
+    return any(not any(Path(d).rglob("*.nbi")) for d in _CACHE_DIRS)

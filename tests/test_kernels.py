@@ -243,6 +243,28 @@ def test_kernel_cache_is_keyed_by_the_files_it_calls(tmp_path):
     assert jit._cache_dir([str(a), str(b)]) == d1
 
 
+def test_warm_up_lists_every_kernel_module_and_cold_caches_are_seen(tmp_path, monkeypatch):
+    """``python -m mapper.warm`` imports KERNEL_MODULES to tell whether anything needs compiling: a new
+    module of kernels missing from it would compile on a user's first run again. And a kernel whose cache
+    folder is empty counts as cold."""
+    import importlib
+    from pathlib import Path
+
+    from mapper import jit, warm
+
+    root = Path(__file__).resolve().parent.parent
+    users = {str(p.relative_to(root).with_suffix("")).replace("/", ".")
+             for pkg in ("mapper", "estimator", "ramdesign") for p in (root / pkg).rglob("*.py")
+             if "from mapper.jit import njit" in p.read_text()}
+    assert users and users == set(warm.KERNEL_MODULES)
+    for name in warm.KERNEL_MODULES:
+        importlib.import_module(name)
+    monkeypatch.setattr(jit, "_CACHE_DIRS", set(jit._CACHE_DIRS))
+    assert not jit.cold_kernels()          # the test session has compiled them all by now or compiles below
+    jit._CACHE_DIRS.add(str(tmp_path / "numba-never-compiled"))
+    assert jit.cold_kernels()
+
+
 def test_small_linear_algebra_matches_numpy(rng):
     from mapper import small_linalg as L
 

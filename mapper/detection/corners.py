@@ -291,6 +291,16 @@ class EdgeRefiner:
         return marker_points_px(self.camera, Hs, _outline_points(m), fx)
 
 
+def compile_notice() -> str | None:
+    """The line to show before the kernels compile on a machine's first run (``jit.cold_kernels``), else None."""
+    from mapper.jit import cold_kernels
+
+    if not cold_kernels():
+        return None
+    return ("compiling the toolkit's kernels for this machine: once, about a minute "
+            "(`python -m mapper.warm` does it ahead)")
+
+
 def load_kernels(camera: Camera, dictionary: MarkerDictionary):
     """Load the refinement's compiled kernels from numba's cache on a thread of their own, and return it.
 
