@@ -21,7 +21,13 @@ from mapper.detection.codes import cell_samples, codes_match_px, inside_image
 from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import invert_T, nearest_rotation
 
-MAX_VIEW_ANGLE_DEG = 60
+# Markers seen further than this off their normal are neither predicted nor kept in a pose that has three
+# others. 60 degrees until the pose weighed each marker's corners by their joint covariance: with it the
+# oblique markers' information is worth having. Stations tracked with the true map, 60 -> 80 degrees (75 and
+# 90 the same), worst station barycentre: the ablation scene webcam 0.158 -> 0.100, phone 0.369 -> 0.074,
+# filmic 0.146 -> 0.056 mm; bench_estimate's stations webcam 0.130 -> 0.081, random 22 0.298 -> 0.192 mm,
+# random 21 0.146 -> 0.158 mm the one loss; medians and rotations lower (docs/benchmarks.md).
+MAX_VIEW_ANGLE_DEG = 80
 
 
 @dataclass(frozen=True)

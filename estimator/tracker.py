@@ -169,7 +169,8 @@ class Tracker:
                 pose = fresh
         if pose is not None and self.grid is not None and not predicted:
             # detection also finds markers at grazing views, whose refined corners are biased: leave them
-            # out when three or more others remain (predicted markers were chosen by the same rule)
+            # out when three or more others remain (predicted markers were chosen by the same rule,
+            # prediction.MAX_VIEW_ANGLE_DEG)
             rows = np.array([self._row.get(int(i), -1) for i in ids])
             angles = view_angles_deg(self.grid, np.maximum(rows, 0), pose.T_cam_map)
             steep = (rows >= 0) & (angles > MAX_VIEW_ANGLE_DEG)

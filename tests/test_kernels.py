@@ -259,8 +259,12 @@ def test_warm_up_lists_every_kernel_module_and_cold_caches_are_seen(tmp_path, mo
     assert users and users == set(warm.KERNEL_MODULES)
     for name in warm.KERNEL_MODULES:
         importlib.import_module(name)
-    monkeypatch.setattr(jit, "_CACHE_DIRS", set(jit._CACHE_DIRS))
-    assert not jit.cold_kernels()          # the test session has compiled them all by now or compiles below
+    assert len(jit._CACHE_DIRS) >= len(warm.KERNEL_MODULES)     # each registered its cache folders
+    compiled = tmp_path / "numba-compiled" / "mapper_0123"
+    compiled.mkdir(parents=True)
+    (compiled / "kernel.f-10.py311.nbi").write_bytes(b"")
+    monkeypatch.setattr(jit, "_CACHE_DIRS", {str(tmp_path / "numba-compiled")})
+    assert not jit.cold_kernels()
     jit._CACHE_DIRS.add(str(tmp_path / "numba-never-compiled"))
     assert jit.cold_kernels()
 

@@ -381,6 +381,15 @@ def test_detect_writes_every_frames_corners(tmp_path):
         # TL TR BR BL: clockwise on screen (image y down), a positive shoelace area
         area = 0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
         assert area > 0
+        if v["refined"]:
+            # the joint covariance of the eight coordinates: symmetric, positive definite, and its diagonal
+            # what sigma_px summarises (the mean corner variance per axis)
+            C = np.array(v["covariance_px2"])
+            assert C.shape == (8, 8) and np.allclose(C, C.T, rtol=1e-3, atol=1e-9)
+            assert np.linalg.eigvalsh(C).min() > 0
+            assert np.sqrt(np.mean(np.diag(C))) == pytest.approx(v["sigma_px"], rel=0.02)
+        else:
+            assert "covariance_px2" not in v
     assert any(v["refined"] for f in doc["frames"] for v in f["markers"].values())
 
 

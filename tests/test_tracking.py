@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from estimator.pnp import point_covariance
-from estimator.prediction import MarkerGrid, codes_match, predicted_poses, visible
+from estimator.prediction import MarkerGrid, codes_match, predicted_poses, view_angles_deg, visible
 from estimator.tracker import Tracker
 from mapper.camera import thesis_webcam
 from mapper.detection.corners import MIN_MODULE_PX
@@ -67,10 +67,14 @@ def test_codes_reject_a_prediction_half_a_module_off(scene):
     assert codes_match(img, tr.grid, idx, T, cam).all()
     c0 = mm.corners_m[mm.ids[0]]
     module_m = np.linalg.norm(c0[1] - c0[0]) / tr.dict.modules
+    # a move of the target by 0.1 module is up to 1 / cos(view angle) of that in a steep marker's own
+    # foreshortened modules (4x at 75 degrees), so the markers facing the camera are the ones held to it
+    facing = idx[view_angles_deg(tr.grid, idx, T) <= 60.0]
+    assert len(facing) >= 3
     for axis in (0, 1):
         near, off = T.copy(), T.copy()
         near[axis, 3] += 0.1 * module_m            # a target that moved a little is still recognised
-        assert codes_match(img, tr.grid, idx, near, cam).all()
+        assert codes_match(img, tr.grid, facing, near, cam).all()
         off[axis, 3] += 0.5 * module_m
         assert not codes_match(img, tr.grid, idx, off, cam).any()
     turned = T.copy()

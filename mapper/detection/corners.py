@@ -125,6 +125,8 @@ class EdgeRefiner:
                                           # measured, every site blurs alike
     tone: "ToneCurveFit | None" = None    # the camera's tone curve (``tone_curve``), undone before the fit
                                           # where modelled; None: not measured, grey levels taken as linear
+    keep_corner_cov: bool = False         # detections keep each marker's joint 8 x 8 corner covariance (ram
+                                          # detect writes it; mapping does not need the 18 MB at 10000 frames)
 
     def __post_init__(self):
         import threading

@@ -40,7 +40,9 @@ class FrameDetections:
     """Markers found in one frame: ids (n,); corners (n,4,2) px, refined where ``refined`` (n,) else the
     detector's; corners_cv (n,4,2) OpenCV's own (in a predicted frame, the predicted corners); sigma_px (n,)
     each refined marker's corner standard deviation (NaN where not refined); reason (n,) why not
-    (``corners.REASONS``, 0 where refined); module_px (n,) each marker's smallest module in the image."""
+    (``corners.REASONS``, 0 where refined); module_px (n,) each marker's smallest module in the image;
+    corner_cov (n,8,8) float32 px^2, each marker's joint corner covariance (x0 y0 ... x3 y3; zero where not
+    refined), kept only when the refiner's ``keep_corner_cov`` asks for it (None otherwise)."""
 
     frame: int
     ids: np.ndarray
@@ -52,6 +54,7 @@ class FrameDetections:
     module_px: np.ndarray
     foreign: int = 0          # markers of the dictionary detected but left out (not in the design)
     predicted: bool = False   # the markers were taken where the frames before predicted them, not detected
+    corner_cov: np.ndarray | None = None
 
     def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, corners (n,4,2), sigma_px (n,)) to map with: the refined markers, and with ``unrefined`` the
@@ -131,6 +134,10 @@ def make_detector(dictionary: MarkerDictionary, corners: str = "subpix"):
     return cv2.aruco.ArucoDetector(dictionary.cv_dictionary(), params)
 
 
+def _kept_cov(refiner: EdgeRefiner, corner_cov: np.ndarray) -> np.ndarray | None:
+    return np.nan_to_num(corner_cov).astype(np.float32) if refiner.keep_corner_cov else None
+
+
 def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None):
     corners, ids, _ = det.detectMarkers(gray)
     if ids is None:
@@ -144,7 +151,8 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
         ids, c = ids[keep], c[keep]
     if refiner is not None and len(ids):
         r = refiner.measure(gray, ids, c)
-        return FrameDetections(k, ids, r.corners, c, r.ok, r.sigma_px, r.reason, r.module_px, foreign)
+        return FrameDetections(k, ids, r.corners, c, r.ok, r.sigma_px, r.reason, r.module_px, foreign,
+                               corner_cov=_kept_cov(refiner, r.corner_cov))
     n = len(ids)
     return FrameDetections(k, ids, c.copy(), c, np.zeros(n, bool), np.full(n, np.nan), np.zeros(n, int),
                            np.full(n, np.nan), foreign)
@@ -210,7 +218,8 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
                 keep = r.ok
                 if keep.sum() >= need:
                     fd = FrameDetections(k, ids[keep], r.corners[keep], guess[keep], r.ok[keep], r.sigma_px[keep],
-                                         r.reason[keep], r.module_px[keep], predicted=True)
+                                         r.reason[keep], r.module_px[keep], predicted=True,
+                                         corner_cov=_kept_cov(refiner, r.corner_cov[keep]))
         if fd is None:
             misses += attempt
             fd = detect_one(k, gray, det, refiner, valid_ids)

@@ -9,7 +9,12 @@ Format::
 
 Corners in the pixel convention of docs/conventions.md (OpenCV's: integer coordinates at pixel centres),
 order TL TR BR BL. ``sigma_px`` is the corner standard deviation per axis: the refiner's estimate for a
-refined marker, the detector's typical error (``corners.DETECTOR_SIGMA_PX``) for the others.
+refined marker, the detector's typical error (``corners.DETECTOR_SIGMA_PX``) for the others. A refined
+marker also has ``covariance_px2``: the 8 x 8 joint covariance of its corners (x0 y0 x1 y1 x2 y2 x3 y3, px^2),
+which ``sigma_px`` summarises: its four corners come from one homography fit of the marker's edges, so their
+errors are correlated (a marker's size is better known than four independent corners would say, its turn
+less well), and a solver that weighs each marker by the inverse of it gets the right weights
+(``ram estimate`` does).
 """
 
 from __future__ import annotations
@@ -36,8 +41,10 @@ def detections_json(dets, dictionary_name: str, camera_path: Path) -> dict:
         markers = {}
         for i, mid in enumerate(d.ids):
             s = float(d.sigma_px[i]) if d.refined[i] and np.isfinite(d.sigma_px[i]) else DETECTOR_SIGMA_PX
-            markers[str(int(mid))] = {"corners_px": np.round(d.corners[i], 5).tolist(), "refined": bool(d.refined[i]),
-                                      "sigma_px": round(s, 5)}
+            m = {"corners_px": np.round(d.corners[i], 5).tolist(), "refined": bool(d.refined[i]), "sigma_px": round(s, 5)}
+            if d.refined[i] and d.corner_cov is not None:
+                m["covariance_px2"] = [[float(f"{v:.4g}") for v in row] for row in d.corner_cov[i].astype(float)]
+            markers[str(int(mid))] = m
         frames.append({"frame": int(d.frame), "markers": markers})
     return {"units": "px", "dictionary": dictionary_name, "camera": final_path(camera_path), "provenance": provenance(),
             "detections": account(dets), "frames": frames}
@@ -53,6 +60,8 @@ def run_detect(input_spec: str, camera_path: Path, dictionary: str, out: Path, *
     out = Path(out)
     check_output_file(out, force=force)
     refiner = EdgeRefiner.for_camera(camera, d) if refine else None
+    if refiner is not None:
+        refiner.keep_corner_cov = True
     dets = detect_all(source, camera, d, workers=workers, refine=refine, progress=not quiet, refiner=refiner)
     damaged = source.check_complete()
     if damaged:
