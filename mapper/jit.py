@@ -21,6 +21,7 @@ import numba
 
 _CACHE_DIRS: set[str] = set()       # every cache folder a kernel imported so far uses
 
+
 def _cache_dir(files: list[str]) -> str:
     h = hashlib.sha256()
     for f in sorted(set(files)):

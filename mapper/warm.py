@@ -6,7 +6,8 @@ machine the first ``ram map`` spent 40-60 s compiling before it measured anythin
 demo`` reported that as its mapping time (65 s against 3.3 s warm). Compiling needs the very argument types
 of the real calls, so the reliable warm-up is the real pipeline: the default target's design map, a
 16-frame orbit through the webcam profile, ``ram map`` and ``ram estimate`` on it, in a temporary folder.
-A warm cache makes this a few seconds. The commands themselves say when their kernels are not compiled yet
+With a warm cache the same run takes 7-8 s, so ``python -m mapper.warm`` only runs it when some kernel's
+cache is empty; 71 s cold on this machine. The commands themselves say when their kernels are not compiled yet
 (``jit.cold_kernels``).
 """
 
@@ -40,7 +41,8 @@ def warm(quiet: bool = False) -> float:
         cfg = DesignConfig().validate()
         cfg.design_map().save(tmp / "design.yml")
         (tmp / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
-        run_simulate(tmp / "design.yml", None, SimConfig(trajectory="orbit", frames=16, seed=1), tmp / "sim", quiet=True)
+        run_simulate(tmp / "design.yml", None, SimConfig(trajectory="orbit", frames=16, seed=1), tmp / "sim",
+                     quiet=True)
         run_map(str(tmp / "sim" / "video.avi"), tmp / "sim" / "camera.yml", None, cfg.dictionary, out=tmp / "map.yml",
                 design=tmp / "design.yml", quiet=True)
         run_estimate(str(tmp / "sim" / "video.avi"), tmp / "map.yml", tmp / "sim" / "camera.yml",

@@ -41,7 +41,8 @@ def detections_json(dets, dictionary_name: str, camera_path: Path) -> dict:
         markers = {}
         for i, mid in enumerate(d.ids):
             s = float(d.sigma_px[i]) if d.refined[i] and np.isfinite(d.sigma_px[i]) else DETECTOR_SIGMA_PX
-            m = {"corners_px": np.round(d.corners[i], 5).tolist(), "refined": bool(d.refined[i]), "sigma_px": round(s, 5)}
+            m = {"corners_px": np.round(d.corners[i], 5).tolist(), "refined": bool(d.refined[i]),
+                 "sigma_px": round(s, 5)}
             if d.refined[i] and d.corner_cov is not None:
                 m["covariance_px2"] = [[float(f"{v:.4g}") for v in row] for row in d.corner_cov[i].astype(float)]
             markers[str(int(mid))] = m
