@@ -239,3 +239,35 @@ def test_pose_covariance_follows_correlated_corner_errors(rng):
     w, V = np.linalg.eigh(np.mean(reported, axis=0))
     ratio = np.var(np.array(errors) @ V, axis=0) / w
     assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+
+
+def test_a_marker_its_own_covariance_cannot_explain_is_left_out(rng, monkeypatch):
+    """Five markers drawn with their corner covariances, one of them turned by four of its sigmas (0.08 px a
+    corner: the pixel-RMS rejection, at 0.15 px, keeps it): the pose leaves it out and lands where the other
+    four put it; unbiased, no marker is left out in 200 draws (chi^2 of 8 over 30: 1 in 5000)."""
+    from estimator import pnp
+
+    cam = thesis_webcam()
+    corners_m, _ = _markers_on_a_cube(5)
+    ids = np.array(sorted(corners_m))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_from_r([2.6, 0.3, -0.2]), [0.05, -0.02, 1.6]
+    true_px = np.array([cam.project(corners_m[i] @ T[:3, :3].T + T[:3, 3]) for i in ids])
+    s = 0.02
+    covs = np.repeat((s ** 2 * np.eye(8))[None], len(ids), axis=0)
+    sig = np.full(len(ids), s)
+
+    def pose(px, keep=slice(None)):
+        return pnp.estimate_pose(ids[keep], px[keep], corners_m, cam, T, sigma_px=sig[keep], corner_cov=covs[keep])
+
+    assert sum(len(pose(true_px + rng.normal(0, s, true_px.shape)).rejected_ids) for _ in range(200)) == 0
+    c = true_px[2].mean(axis=0)
+    turn = np.c_[-(true_px[2] - c)[:, 1], (true_px[2] - c)[:, 0]]
+    biased = true_px.copy()
+    biased[2] += turn * (4 * s / np.linalg.norm(turn, axis=1)[:, None])
+    noisy = biased + rng.normal(0, s, true_px.shape)
+    p = pose(noisy)
+    assert p.rejected_ids == (int(ids[2]),)
+    np.testing.assert_allclose(p.T_cam_map, pose(noisy, np.arange(5) != 2).T_cam_map, atol=1e-9)
+    monkeypatch.setattr(pnp, "CONSISTENCY_CHI2", np.inf)     # without the test the biased marker stays in
+    assert pose(noisy).rejected_ids == ()
