@@ -54,9 +54,10 @@ def run_demo(out: Path, *, force: bool = False, orbit_frames: int = 150, station
         t = time.perf_counter()
         from mapper.solve.map_cmd import run_map
 
-        run_map(str(tmp / "orbit" / "video.avi"), tmp / "orbit" / "camera.yml", None, cfg.dictionary,
-                out=tmp / "map.yml", design=tmp / "design" / "design.yml", report=tmp / "map_report", quiet=True)
-        map_s = time.perf_counter() - t
+        side = run_map(str(tmp / "orbit" / "video.avi"), tmp / "orbit" / "camera.yml", None, cfg.dictionary,
+                       out=tmp / "map.yml", design=tmp / "design" / "design.yml", report=tmp / "map_report",
+                       quiet=True)
+        map_s = time.perf_counter() - t - side["timings_s"]["report_s"]     # the map's, not its report's plots
         from ramdesign.markermap import MarkerMap
 
         ours_map = MarkerMap.load(tmp / "map.yml")

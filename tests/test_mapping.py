@@ -69,6 +69,7 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
     assert np.sqrt(np.mean(np.sum(direct ** 2, axis=1))) * 1000 < 0.5
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["frames_used"] > 40 and side["frame"].startswith("RAM")
+    assert side["timings_s"]["report_s"] > 0 and (tmp_path / "report" / "report.pdf").exists()
     # an orbit in 80 frames turns 4.5 degrees a frame: too fast to predict, every frame is detected
     assert 0 <= side["detections"]["frames_predicted"] <= 80 * 7 // 8
     from ramdesign.transforms import rigid_fit, transform_points

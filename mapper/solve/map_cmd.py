@@ -6,6 +6,7 @@ import json
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -130,15 +131,14 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         "T_map_cam": [np.round(T_out_map @ invert_T(res.frame_poses[f]), 7).tolist() for f in sorted(res.frame_poses)]}
     summary["intrinsics"] = res.intrinsics.to_json() | ({"camera_file": final_path(cam_out)} if refined else {})
     with staged_files([out, sidecar] + ([cam_out] if refined else [])) as tmps:
-        tmps[0].write_text(mm.to_yaml())
-        tmps[1].write_text(json.dumps(summary, indent=2) + "\n")
-        if refined:
-            res.camera.save(tmps[2])
         if report is not None:
+            # first, so that the sidecar can say what it took (a second or more of plotting, which a figure of
+            # mapping speed should leave out); every file still lands only when all are written
             from mapper.solve import report as rep
 
             from ramdesign.report_pages import write_report
 
+            t_report = time.perf_counter()
             dmap = design_map.corners_m if design_map else None
             pages = [("map3d", rep.map_figure(mm.corners_m, dmap))]
             if dmap is not None:
@@ -149,6 +149,11 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                                               res.marker_obs, res.corner_sigma_mm()))]
             with staged_dir(Path(report)) as rtmp:
                 write_report(rtmp, "report.pdf", pages)
+            summary["timings_s"] = {**summary["timings_s"], "report_s": time.perf_counter() - t_report}
+        tmps[0].write_text(mm.to_yaml())
+        tmps[1].write_text(json.dumps(summary, indent=2) + "\n")
+        if refined:
+            res.camera.save(tmps[2])
     if not quiet:
         print(res.intrinsics.describe() + (f"; wrote {final_path(cam_out)}" if refined else ""), file=sys.stderr)
         worst = max(res.marker_rms_px.values())
