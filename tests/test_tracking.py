@@ -165,6 +165,18 @@ def _markers_on_a_cube(n_markers: int, side_m: float = 0.088) -> tuple[dict[int,
     return out, np.zeros(3)
 
 
+def _cube_seen_at_1_6_m(n_markers: int):
+    """(camera, map corners, centre, ids, T_cam_map, the corners' exact pixels (n,4,2)) of the cube's markers
+    seen by the thesis's webcam from 1.6 m."""
+    cam = thesis_webcam()
+    corners_m, centre = _markers_on_a_cube(n_markers)
+    ids = np.array(sorted(corners_m))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_from_r([2.6, 0.3, -0.2]), [0.05, -0.02, 1.6]
+    true_px = np.array([cam.project(corners_m[i] @ T[:3, :3].T + T[:3, 3]) for i in ids])
+    return cam, corners_m, centre, ids, T, true_px
+
+
 def test_gls_pose_is_the_whitened_least_squares_solution(rng):
     from scipy.optimize import least_squares
 
@@ -211,12 +223,7 @@ def test_pose_covariance_follows_correlated_corner_errors(rng):
     along the line of sight there)."""
     from estimator.pnp import estimate_pose
 
-    cam = thesis_webcam()
-    corners_m, centre = _markers_on_a_cube(2)
-    ids = np.array(sorted(corners_m))
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R_from_r([2.6, 0.3, -0.2]), [0.05, -0.02, 1.6]
-    true_px = np.array([cam.project(corners_m[i] @ T[:3, :3].T + T[:3, 3]) for i in ids])
+    cam, corners_m, centre, ids, T, true_px = _cube_seen_at_1_6_m(2)
     # per marker: the four corners' outward (size) errors anti-correlated, their turns correlated, as the
     # refiner's homography fits give them (``pnp.block_weights``), at 0.02-0.06 px a coordinate
     covs = []
@@ -247,12 +254,7 @@ def test_a_marker_its_own_covariance_cannot_explain_is_left_out(rng, monkeypatch
     four put it; unbiased, no marker is left out in 200 draws (chi^2 of 8 over 30: 1 in 5000)."""
     from estimator import pnp
 
-    cam = thesis_webcam()
-    corners_m, _ = _markers_on_a_cube(5)
-    ids = np.array(sorted(corners_m))
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R_from_r([2.6, 0.3, -0.2]), [0.05, -0.02, 1.6]
-    true_px = np.array([cam.project(corners_m[i] @ T[:3, :3].T + T[:3, 3]) for i in ids])
+    cam, corners_m, _, ids, T, true_px = _cube_seen_at_1_6_m(5)
     s = 0.02
     covs = np.repeat((s ** 2 * np.eye(8))[None], len(ids), axis=0)
     sig = np.full(len(ids), s)
