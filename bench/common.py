@@ -10,7 +10,6 @@ Videos are cached in outputs/bench/, keyed by their name.
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -44,14 +43,12 @@ def slug(name: str) -> str:
 def design(name: str = "default", kwargs: dict | None = None) -> Path:
     """design.yml (and design.json) of a design, made once."""
     from ramdesign.config import DesignConfig
-    from ramdesign.design_cmd import design_summary
+    from ramdesign.design_cmd import write_design_without_cad
 
     d = OUT / f"design_{name}"
     if not (d / "design.json").exists():
         d.mkdir(parents=True, exist_ok=True)
-        cfg = DesignConfig(**(kwargs or {})).validate()
-        cfg.design_map().save(d / "design.yml")
-        (d / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+        write_design_without_cad(DesignConfig(**(kwargs or {})).validate(), d)
     return d / "design.yml"
 
 

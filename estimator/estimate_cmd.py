@@ -49,10 +49,10 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
     cv2.setNumThreads(1)     # one frame at a time on small crops: OpenCV's thread pool costs more than it gives
     frames = iter(source)    # a file's frames start decoding now, while the compiled kernels load
     from estimator.tracker import Tracker
-    from mapper.detection.corners import compile_notice
+    from mapper.detection.corners import say_if_compiling
 
-    if refine and not quiet and (note := compile_notice()):
-        print(note, file=sys.stderr, flush=True)
+    if refine and not quiet:
+        say_if_compiling()
     tracker = Tracker(mm, camera, refine=refine, tone_curve=tone_curve)
     frames = tracker.primed(frames)
     stats: dict[int, list[float]] = {m: [] for m in mm.ids}

@@ -94,10 +94,15 @@ def block_weights(corner_cov: np.ndarray, w: np.ndarray) -> np.ndarray:
     independent overstates how little a marker says about its distance and understates its turn."""
     C = np.asarray(corner_cov, float)
     out = w[:, None, None] * np.eye(8)
-    tr = np.trace(C, axis1=1, axis2=2)
-    known = np.isfinite(C).all(axis=(1, 2)) & (tr > 0)
-    out[known] = (w[known] * tr[known] / 8.0)[:, None, None] * np.linalg.inv(C[known])
+    known = _known(C)
+    tr = np.trace(C[known], axis1=1, axis2=2)
+    out[known] = (w[known] * tr / 8.0)[:, None, None] * np.linalg.inv(C[known])
     return out
+
+
+def _known(C: np.ndarray) -> np.ndarray:
+    """(n,) which of the corner covariances C (n,8,8) a refiner measured (not zero, not NaN: unrefined)."""
+    return np.isfinite(C).all(axis=(1, 2)) & (np.trace(C, axis1=1, axis2=2) > 0)
 
 
 # chi^2 of a marker's eight corner residuals under its own joint covariance beyond which it is left out of a
@@ -115,8 +120,7 @@ def marker_chi2(r: np.ndarray, C: np.ndarray) -> np.ndarray:
     covariance C (M,8,8) px^2; a marker without one (zero or NaN: unrefined) at the detector's noise."""
     res = np.reshape(r, (-1, 8))
     C = np.array(C, float)
-    unknown = ~(np.isfinite(C).all(axis=(1, 2)) & (np.trace(C, axis1=1, axis2=2) > 0))
-    C[unknown] = DETECTOR_SIGMA_PX ** 2 * np.eye(8)
+    C[~_known(C)] = DETECTOR_SIGMA_PX ** 2 * np.eye(8)
     return np.einsum("mi,mi->m", res, np.linalg.solve(C, res[..., None])[..., 0])
 
 
@@ -176,6 +180,16 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
     else:
         T0 = T_prev
     rejected = []
+
+    def leave_out(k: int):
+        """Marker k (of ``mids``) out of the fit's arrays."""
+        nonlocal obj, img, wts, Wb, Cb
+        rejected.append(mids.pop(k))
+        rows = slice(4 * k, 4 * k + 4)
+        obj, img, wts = np.delete(obj, rows, axis=0), np.delete(img, rows, axis=0), np.delete(wts, rows)
+        Wb = None if Wb is None else np.delete(Wb, k, axis=0)
+        Cb = None if Cb is None else np.delete(Cb, k, axis=0)
+
     T, A, r = refine_pose(obj, img, camera, T0, weights=wts)
     while True:
         per = _per_marker_rms(r, mids)
@@ -202,14 +216,7 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
                     best, drop, refit = spread, m, fit
             if drop is None or best >= per[worst]:
                 break
-        k = mids.index(drop)
-        rejected.append(drop)
-        mids.pop(k)
-        obj = np.delete(obj, slice(4 * k, 4 * k + 4), axis=0)
-        img = np.delete(img, slice(4 * k, 4 * k + 4), axis=0)
-        wts = np.delete(wts, slice(4 * k, 4 * k + 4))
-        Wb = None if Wb is None else np.delete(Wb, k, axis=0)
-        Cb = None if Cb is None else np.delete(Cb, k, axis=0)
+        leave_out(mids.index(drop))
         T, A, r = refit if refit is not None else refine_pose(obj, img, camera, T, weights=wts)
     if Wb is not None:
         T, A, r, chi = refine_pose_gls(obj, img, camera, T, Wb)
@@ -220,16 +227,12 @@ def estimate_pose(ids: np.ndarray, corners: np.ndarray, map_corners: dict[int, n
             k = int(np.argmax(chi_m))
             if chi_m[k] <= CONSISTENCY_CHI2:
                 break
-            rejected.append(mids.pop(k))
-            obj = np.delete(obj, slice(4 * k, 4 * k + 4), axis=0)
-            img = np.delete(img, slice(4 * k, 4 * k + 4), axis=0)
-            wts = np.delete(wts, slice(4 * k, 4 * k + 4))
-            Wb, Cb = np.delete(Wb, k, axis=0), np.delete(Cb, k, axis=0)
+            leave_out(k)
             T, A, r, chi = refine_pose_gls(obj, img, camera, T, Wb)
         per = _per_marker_rms(r, mids)
-    n_res = r.size
-    if Wb is None:
+    else:
         chi = float(np.sum(wts[:, None] * r * r))
+    n_res = r.size
     s2 = max(chi / max(n_res - 6, 1), sigma_floor_px ** 2)
     cov = np.linalg.pinv(A) * s2
     rms = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))

@@ -13,7 +13,6 @@ cache is empty; 71 s cold on this machine. The commands themselves say when thei
 
 from __future__ import annotations
 
-import json
 import sys
 import tempfile
 import time
@@ -33,18 +32,16 @@ def warm(quiet: bool = False) -> float:
     from mapper.sim.simulate_cmd import run_simulate
     from mapper.solve.map_cmd import run_map
     from ramdesign.config import DesignConfig
-    from ramdesign.design_cmd import design_summary
+    from ramdesign.design_cmd import write_design_without_cad
 
     t = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ram-warm-") as tmp_name:
         tmp = Path(tmp_name)
         cfg = DesignConfig().validate()
-        cfg.design_map().save(tmp / "design.yml")
-        (tmp / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
-        run_simulate(tmp / "design.yml", None, SimConfig(trajectory="orbit", frames=16, seed=1), tmp / "sim",
-                     quiet=True)
+        design = write_design_without_cad(cfg, tmp)
+        run_simulate(design, None, SimConfig(trajectory="orbit", frames=16, seed=1), tmp / "sim", quiet=True)
         run_map(str(tmp / "sim" / "video.avi"), tmp / "sim" / "camera.yml", None, cfg.dictionary, out=tmp / "map.yml",
-                design=tmp / "design.yml", quiet=True)
+                design=design, quiet=True)
         run_estimate(str(tmp / "sim" / "video.avi"), tmp / "map.yml", tmp / "sim" / "camera.yml",
                      str(tmp / "poses.csv"), quiet=True)
     dt = time.perf_counter() - t

@@ -189,6 +189,15 @@ def design_summary(cfg: DesignConfig, shell_volume_mm3: float, infos: list[dict]
     }
 
 
+def write_design_without_cad(cfg: DesignConfig, folder: Path) -> Path:
+    """``folder``/design.yml (the as-designed marker map) and design.json (this summary, no parts) of ``cfg``,
+    without building its CAD: the two files the simulator reads. Returns the design.yml path."""
+    folder = Path(folder)
+    cfg.design_map().save(folder / "design.yml")
+    (folder / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    return folder / "design.yml"
+
+
 def run_design(cfg: DesignConfig, out: Path, *, force: bool = False, quiet: bool = False) -> dict:
     """Validate, build everything into a staging folder, then move it onto ``out``. Returns the summary."""
     cfg.validate()                  # bad input fails before the CAD kernel loads (2 s)

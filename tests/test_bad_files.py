@@ -1,7 +1,6 @@
 """The error contract at every file boundary: each subcommand, fed a missing file, an empty file, garbage or a
 file of another kind in any file argument, says so in one line on stderr, exits 2 and writes nothing."""
 
-import json
 import subprocess
 import sys
 
@@ -33,12 +32,10 @@ def good(tmp_path_factory):
     from mapper.calibration.board import BoardConfig
     from mapper.camera import Camera
     from ramdesign.config import DesignConfig
-    from ramdesign.design_cmd import design_summary
+    from ramdesign.design_cmd import write_design_without_cad
 
     root = tmp_path_factory.mktemp("good")
-    cfg = DesignConfig().validate()
-    cfg.design_map().save(root / "design.yml")
-    (root / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    write_design_without_cad(DesignConfig().validate(), root)
     cam = Camera(320, 240, np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]), np.zeros(5))
     cam.save(root / "camera.yml")
     res = subprocess.run([*RAM, "simulate", "--design", str(root / "design.yml"), "--camera", str(root / "camera.yml"),

@@ -21,12 +21,10 @@ RAM = [sys.executable, "-m", "estimator.main"]
 @pytest.fixture(scope="module")
 def stations(tmp_path_factory):
     from ramdesign.config import DesignConfig
-    from ramdesign.design_cmd import design_summary
+    from ramdesign.design_cmd import write_design_without_cad
 
     root = tmp_path_factory.mktemp("stations")
-    cfg = DesignConfig().validate()
-    cfg.design_map().save(root / "design.yml")
-    (root / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    write_design_without_cad(DesignConfig().validate(), root)
     res = subprocess.run([*RAM, "simulate", "--design", str(root / "design.yml"), "--trajectory", "stations",
                           "--stations", "3", "--frames", "24", "--seed", "2", "--out", str(root / "sim"), "--quiet"],
                          capture_output=True, text=True, timeout=300)

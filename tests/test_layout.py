@@ -49,7 +49,7 @@ def test_the_guides_python_examples_run(tmp_path):
     from mapper.calibration.calibrate import calibrate_views, detect_views
     from mapper.detection.video import open_video
     from ramdesign.config import DesignConfig
-    from ramdesign.design_cmd import design_summary
+    from ramdesign.design_cmd import write_design_without_cad
 
     calib = tmp_path / "calib"
     calib.mkdir()
@@ -63,8 +63,7 @@ def test_the_guides_python_examples_run(tmp_path):
     cfg = DesignConfig().validate()
     sim_design = tmp_path / "simdesign"
     sim_design.mkdir()
-    cfg.design_map().save(sim_design / "design.yml")
-    (sim_design / "design.json").write_text(__import__("json").dumps(design_summary(cfg, 0.0, [], [], 0)))
+    write_design_without_cad(cfg, sim_design)
     for name, traj in (("mapping", ["--trajectory", "orbit", "--frames", "40", "--distance-m", "0.4,0.6"]),
                        ("run", ["--trajectory", "stations", "--frames", "6", "--stations", "2"])):
         res = subprocess.run([*RAM, "simulate", "--design", str(sim_design / "design.yml"), "--camera",

@@ -34,12 +34,10 @@ def _align_rms_mm(mm: MarkerMap, truth: dict[int, np.ndarray]):
 def simulated(tmp_path_factory):
     """A short as-built orbit video (80 frames, thesis webcam) and its truth, made with `ram simulate`."""
     from ramdesign.config import DesignConfig
-    from ramdesign.design_cmd import design_summary
+    from ramdesign.design_cmd import write_design_without_cad
 
     root = tmp_path_factory.mktemp("mapsim")
-    cfg = DesignConfig().validate()
-    cfg.design_map().save(root / "design.yml")
-    (root / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
+    write_design_without_cad(DesignConfig().validate(), root)
     res = subprocess.run([*RAM, "simulate", "--design", str(root / "design.yml"), "--frames", "80", "--seed", "7",
                           "--out", str(root / "sim"), "--quiet"], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr

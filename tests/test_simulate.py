@@ -19,13 +19,9 @@ RAM = [sys.executable, "-m", "estimator.main"]
 @pytest.fixture(scope="module")
 def design(tmp_path_factory):
     """design.yml + design.json without building CAD (the simulator reads only these two)."""
-    from ramdesign.design_cmd import design_summary
+    from ramdesign.design_cmd import write_design_without_cad
 
-    cfg = DesignConfig().validate()
-    d = tmp_path_factory.mktemp("design")
-    cfg.design_map().save(d / "design.yml")
-    (d / "design.json").write_text(json.dumps(design_summary(cfg, 0.0, [], [], 0)))
-    return d / "design.yml"
+    return write_design_without_cad(DesignConfig().validate(), tmp_path_factory.mktemp("design"))
 
 
 @pytest.fixture(scope="module")

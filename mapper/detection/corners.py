@@ -32,6 +32,7 @@ will not fit, or its edges disagree (chi2); it is then used with the detector's 
 from __future__ import annotations
 
 import functools
+import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -293,14 +294,13 @@ class EdgeRefiner:
         return marker_points_px(self.camera, Hs, _outline_points(m), fx)
 
 
-def compile_notice() -> str | None:
-    """The line to show before the kernels compile on a machine's first run (``jit.cold_kernels``), else None."""
+def say_if_compiling() -> None:
+    """One line on stderr before the kernels compile on a machine's first run (``jit.cold_kernels``)."""
     from mapper.jit import cold_kernels
 
-    if not cold_kernels():
-        return None
-    return ("compiling the toolkit's kernels for this machine: once, about a minute "
-            "(`python -m mapper.warm` does it ahead)")
+    if cold_kernels():
+        print("compiling the toolkit's kernels for this machine: once, about a minute "
+              "(`python -m mapper.warm` does it ahead)", file=sys.stderr, flush=True)
 
 
 def load_kernels(camera: Camera, dictionary: MarkerDictionary):

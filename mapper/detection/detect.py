@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import functools
 import os
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,8 +27,8 @@ from mapper.camera import Camera
 from mapper.camera.rays import undistort_pixels
 from mapper.detection import site_blur
 from mapper.detection.codes import cell_samples, codes_match_px, inside_image
-from mapper.detection.corners import (DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, compile_notice, homographies,
-                                      load_kernels, marker_points_px)
+from mapper.detection.corners import (DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies, load_kernels,
+                                      marker_points_px, say_if_compiling)
 from mapper.detection.video import VideoSource
 
 SEGMENT_FRAMES = 8           # frames a segment: the first detected, the others predicted
@@ -250,8 +249,8 @@ def detect_all(source: VideoSource, camera: Camera, dictionary: MarkerDictionary
 
     workers = max(1, workers or min(os.cpu_count() or 1, 8))
     if refine:
-        if progress and (note := compile_notice()):
-            print(note, file=sys.stderr, flush=True)
+        if progress:
+            say_if_compiling()
         load_kernels(camera, dictionary)       # while the first frames are read and detected
     if refine and refiner is None:
         refiner = EdgeRefiner.for_camera(camera, dictionary)
