@@ -63,8 +63,7 @@ def study(name: str, spec: dict) -> dict:
     import cv2
 
     from mapper.calibration.board import BoardConfig
-    from mapper.calibration.calibrate import calibrate_views, detect_views
-    from mapper.camera.rays import undistort_pixels
+    from mapper.calibration.calibrate import calibrate_views, detect_views, predicted_marker_corners
     from mapper.detection import site_blur
     from mapper.detection.corners import EdgeRefiner
     from mapper.detection.video import open_video
@@ -75,8 +74,6 @@ def study(name: str, spec: dict) -> dict:
     views, _ = detect_views(src, board, invert=spec["invert"], flip=spec["flip"], progress=False)
     cam = calibrate_views(views, board, src.size).camera
     fx = cam.K[0, 0]
-    obj = np.asarray(board.cv_board().getChessboardCorners(), float)[:, :2]
-    marker_obj = {i: c[:, :2] for i, c in board.markers()}
     refiners = {"ours": EdgeRefiner.for_camera(cam, d), "ours, tone curve undone": EdgeRefiner.for_camera(cam, d),
                 "ours, pixel sites alike": EdgeRefiner.for_camera(cam, d),
                 "ours, outer edges only": EdgeRefiner.for_camera(cam, d, tone_invariant=False)}
@@ -102,9 +99,8 @@ def study(name: str, spec: dict) -> dict:
     site_blur.primed(refiners["ours"], frames(), subpix)
     site_blur.primed(refiners["ours, tone curve undone"], frames(), subpix, tone=True)   # ram estimate --tone-curve
     for k, gray in frames():
-        v = by_view[k]
-        Hb, _ = cv2.findHomography(obj[v.ids], undistort_pixels(cam, v.corners) * fx)
-        if Hb is None:
+        predicted = predicted_marker_corners(by_view[k], board, cam)
+        if not predicted:
             continue
         found = {m: _opencv_corners(gray, d, m) for m in METHODS[OURS:]}
         sub = found["OpenCV SUBPIX"]
@@ -117,10 +113,9 @@ def study(name: str, spec: dict) -> dict:
             found[m] = {int(i): r.corners[j] for j, i in enumerate(ids) if r.ok[j]}
         for m in METHODS:
             for i, c in found[m].items():
-                if i not in marker_obj:
+                if i not in predicted:
                     continue
-                q = cv2.perspectiveTransform(marker_obj[i].reshape(-1, 1, 2), Hb).reshape(4, 2) / fx
-                pred = cam.project(np.c_[q, np.ones(4)])
+                pred = predicted[i]
                 side = perimeter_px(pred) / 4.0
                 rows[m].append((perimeter_px(c) / perimeter_px(pred) - 1.0, side,
                                 float(np.sqrt(np.mean(np.sum((c - pred) ** 2, axis=1))))))

@@ -1,6 +1,8 @@
 """The corner refiner on rendered frames with exact corners, through camera processing: unbiased under tone
 curves, demosaicing, sharpening and compression, where fitting only the outer edges is not."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -103,3 +105,45 @@ def test_pixel_site_blur_is_measured_and_taken_off_the_corners():
     lin1, _, _, _ = _score(PROFILES["linear"], frames=8, site_blur=measured)
     assert np.abs(measured[1].var_px2).max() < 0.03, measured[1].var_px2
     assert abs(lin1 - lin0) < 0.05 * lin0, (lin0, lin1)
+
+
+def test_a_real_webcams_small_markers_are_refined_and_lie_nearer_the_board_than_opencvs():
+    """caliscope's cam 2 (a real 720p webcam, H.264, markers of 3-5 px modules): at least 80 % of the markers
+    OpenCV finds are refined (64 % when an outer edge whose contrast its fit could not tell, 80 +- 60 against
+    the others' 75 +- 2, refused the marker), and the refined corners lie nearer the board's saddle points'
+    prediction than OpenCV's corners of the same markers (0.39 px RMS against SUBPIX 0.96, APRILTAG 0.74)."""
+    import cv2
+
+    from mapper.calibration.board import BoardConfig
+    from mapper.calibration.calibrate import calibrate_views, detect_views, predicted_marker_corners
+    from mapper.detection.video import open_video
+
+    data = Path(__file__).parent / "data" / "caliscope"
+    board = BoardConfig(4, 5, 54.0, 40.5, "DICT_4X4_1000").validate()
+    src = open_video(data / "cam_2.mp4")
+    views = {v.frame: v for v in detect_views(src, board, invert=True, progress=False)[0]}
+    cam = calibrate_views(list(views.values()), board, src.size).camera
+    ref = EdgeRefiner.for_camera(cam, board.dict_info)
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(board.dict_info.cv_dictionary(), p)
+    n = 0
+    ours, opencv = [], []
+    for k, gray in src:
+        if k not in views or len(views[k].ids) < 12:
+            continue
+        gray = 255 - gray                       # printed white on black
+        predicted = predicted_marker_corners(views[k], board, cam)
+        c, ids, _ = det.detectMarkers(gray)
+        keep = [j for j, i in enumerate(ids.ravel()) if int(i) in predicted]
+        ids, c = ids.ravel()[keep], np.array([c[j].reshape(4, 2) for j in keep], float)
+        r = ref.measure(gray, ids, c)
+        n += len(ids)
+        for j, i in enumerate(ids):
+            if r.ok[j]:
+                ours.append(r.corners[j] - predicted[int(i)])
+                opencv.append(c[j] - predicted[int(i)])
+    assert n > 200
+    assert len(ours) >= 0.8 * n
+    rms = [float(np.sqrt(np.mean(np.sum(np.concatenate(e) ** 2, axis=1)))) for e in (ours, opencv)]
+    assert rms[0] < 0.5 and rms[0] < 0.5 * rms[1], rms

@@ -71,6 +71,26 @@ def _board_points(board: BoardConfig, ids: np.ndarray) -> np.ndarray:
     return np.asarray(board.cv_board().getChessboardCorners(), float)[ids]
 
 
+def predicted_marker_corners(view: BoardView, board: BoardConfig, camera: Camera) -> dict[int, np.ndarray]:
+    """Every board marker's corners (4,2) px, TL TR BR BL, where the view's chessboard saddle points put them
+    through the board's printed geometry (a homography in undistorted coordinates, then the lens): a
+    reference for marker corners that a tone curve does not move (saddle points are symmetric), though it
+    carries the print's own errors (flatness, ink spread) and the saddle points' noise."""
+    import cv2
+
+    from mapper.camera.rays import undistort_pixels
+
+    fx = float(camera.K[0, 0])
+    H, _ = cv2.findHomography(_board_points(board, view.ids)[:, :2], undistort_pixels(camera, view.corners) * fx)
+    if H is None:
+        return {}
+    out = {}
+    for i, c in board.markers():
+        q = cv2.perspectiveTransform(c[:, :2].reshape(-1, 1, 2), H).reshape(4, 2) / fx
+        out[i] = camera.project(np.c_[q, np.ones(4)])
+    return out
+
+
 def choose_views(views: list[BoardView], size: tuple[int, int], n: int) -> list[BoardView]:
     """Greedy farthest-point choice of ``n`` views by where the board sits, how big and how tilted it is."""
     if len(views) <= n:

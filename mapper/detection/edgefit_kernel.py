@@ -274,11 +274,12 @@ def levels(v, starts, counts, lo_q, hi_q):
 @njit(deps=(small_linalg, edge_groups))
 def line_statistics(x, y, starts, counts, P, C, AA):
     """Per fitted group: the standard deviations of its line's distance at the centroid of its pixels and of
-    its angle (from the fit's normal equations AA (G,NP,NP), scaled by the residual variance), and that
-    centroid."""
+    its angle (from the fit's normal equations AA (G,NP,NP), scaled by the residual variance), that
+    centroid, and the standard deviations of its two levels a and b (G,2)."""
     G = P.shape[0]
     sd_d = np.zeros(G)
     sd_t = np.zeros(G)
+    sd_lv = np.zeros((G, 2))
     cen = np.zeros((G, 2))
     for k in range(G):
         s0, n = starts[k], counts[k]
@@ -302,4 +303,6 @@ def line_statistics(x, y, starts, counts, P, C, AA):
         var_d = (Ai[1, 1] - 2.0 * dd * Ai[0, 1] + dd * dd * Ai[0, 0]) * s2
         sd_d[k] = math.sqrt(max(var_d, 0.0) + 0.005 ** 2)
         sd_t[k] = math.sqrt(max(Ai[0, 0] * s2, 0.0) + 1e-5 ** 2)
-    return sd_d, sd_t, cen
+        sd_lv[k, 0] = math.sqrt(max(Ai[2, 2] * s2, 0.0))
+        sd_lv[k, 1] = math.sqrt(max(Ai[3, 3] * s2, 0.0))
+    return sd_d, sd_t, cen, sd_lv

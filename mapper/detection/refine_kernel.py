@@ -18,6 +18,7 @@ from mapper.jit import njit
 from mapper.small_linalg import inv3
 
 DEPS = (edge_groups, edgefit_kernel, homography_kernel, small_linalg)
+LEVEL_SIGMAS = 3.0      # an edge's levels are off the outer edges' only beyond this many of its own standard deviations
 
 
 @njit(inline="always", deps=DEPS)
@@ -115,7 +116,10 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
         rms = math.sqrt(C[t] / max(ct[t], 1))
         blur = math.exp(np.mean(P[t, 4:]))              # the classes' geometric mean
         good[t] = P[t, 3] > 8.0 and blur < 4.0 and rms < 0.25 * abs(P[t, 3]) and math.isfinite(P[t, 1])
-    # the four outer edges see the same ink and paper: levels that disagree mean a window off the border
+    sd_d, sd_t, cen, sd_lv = line_statistics(X, Y, st, ct, P, C, AA)
+    # the four outer edges see the same ink and paper: levels that disagree mean a window off the border. By
+    # more than their fits allow: on small, blurred edges the window does not reach the plateaus, and the
+    # contrast trades with the blur (real webcams' 3-4 px modules: 80 +- 60 where the others fit 75 +- 2)
     ob = np.zeros(4)
     oa = np.zeros(4)
     t4 = 0
@@ -128,12 +132,12 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
             t4 += 1
     b_med, a_med = np.median(ob), np.median(oa)
     for t in range(ng):
-        off = abs(P[t, 3] - b_med) > level_tol * b_med or abs(P[t, 2] - a_med) > level_tol * b_med
+        off = (abs(P[t, 3] - b_med) > level_tol * b_med + LEVEL_SIGMAS * sd_lv[t, 1]
+               or abs(P[t, 2] - a_med) > level_tol * b_med + LEVEL_SIGMAS * sd_lv[t, 0])
         if off:
             if gk[t] == 0:
                 return fail
             good[t] = False
-    sd_d, sd_t, cen = line_statistics(X, Y, st, ct, P, C, AA)
     nrm = np.zeros((ng, 2))
     for t in range(ng):
         nrm[t, 0], nrm[t, 1] = math.cos(P[t, 0]), math.sin(P[t, 0])
