@@ -18,6 +18,8 @@ Data: caliscope's four webcam videos (tests/data/caliscope, 1280x720, 4x5 board 
 0.75 of a square, DICT_4X4_1000, printed inverted; cam_1 mirrored) and OpenCV's tutorial ChArUco photos
 (tests/data/opencv_aruco_calibration, 5x7 board, 40 mm squares, 20 mm markers, DICT_6X6_250).
 
+Mapping (``map_study``): the caliscope board's markers mapped from each video, against its printed layout.
+
     python bench/bench_real.py [--json out.json]
 """
 
@@ -139,6 +141,57 @@ def study(name: str, spec: dict) -> dict:
     return out
 
 
+MAP_METHODS = {"ours": dict(refine=True, predict=True), "OpenCV SUBPIX": dict(refine=False, detector_corners="subpix"),
+               "OpenCV APRILTAG": dict(refine=False, detector_corners="apriltag")}
+
+
+class _Frames:
+    """A video's frames, prepared (flipped, inverted) and held, as detect_all reads a source."""
+
+    def __init__(self, frames: list, size: tuple[int, int]):
+        self.frames, self.size, self.count = frames, size, len(frames)
+
+    def __iter__(self):
+        return iter(self.frames)
+
+
+def map_study(name: str, spec: dict) -> dict:
+    """The board's markers mapped from the whole video (our refined corners, or OpenCV's, through the same
+    bundle adjustment, the camera calibrated on the same video and held fixed), against the printed layout:
+    the map's scale error (its marker sides are fixed at the printed 40.5 mm, so a corner bias in pixels shows
+    as a scale of the layout) and its shape error after a similarity alignment (the print's own scale is not
+    known to better than a printer's 0.1-0.5 %). The same print filmed by four cameras: the spread of the scale
+    between them is the print-free figure."""
+    import cv2
+
+    from mapper.calibration.board import BoardConfig
+    from mapper.calibration.calibrate import calibrate_views, detect_views
+    from mapper.detection.detect import detect_all
+    from mapper.detection.video import open_video
+    from mapper.sim.scoring import map_errors
+    from mapper.solve.mapping import MapperConfig, build_map
+
+    board = BoardConfig(*spec["board"]).validate()
+    src = open_video(spec["path"])
+    views, _ = detect_views(src, board, invert=spec["invert"], flip=spec["flip"], progress=False)
+    cam = calibrate_views(views, board, src.size).camera
+    frames = []
+    for k, gray in src:
+        gray = cv2.flip(gray, 1) if spec["flip"] else gray
+        frames.append((k, 255 - gray if spec["invert"] else gray))
+    truth = dict(board.markers())
+    out = {}
+    for method, kw in MAP_METHODS.items():
+        dets = detect_all(_Frames(frames, src.size), cam, board.dict_info, progress=False, valid_ids=set(truth), **kw)
+        r = build_map(dets, cam, MapperConfig(marker_m=board.marker_mm / 1000, intrinsics="fixed",
+                                              use_refined_corners=kw["refine"]))
+        e = map_errors(r.marker_map(board.dictionary, board.marker_mm / 1000), truth)
+        out[method] = {k: e[k] for k in ("markers", "scale_ppm", "shape_rms_mm", "rms_mm")} | {
+            "frames_used": len(r.frames_used), "residual_px": r.sigma_px,
+            "refined_share": sum(int(d.refined.sum()) for d in dets) / max(sum(len(d.ids) for d in dets), 1)}
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--json")
@@ -150,6 +203,9 @@ def main():
     cams = [n for n in res if n.startswith("caliscope")]
     res["spread between caliscope cameras (max - min of c0, ppm)"] = {
         m: float(np.ptp([res[n][m]["c0_ppm"] for n in cams if "c0_ppm" in res[n][m]])) for m in METHODS}
+    res["mapping the board"] = {n: map_study(n, SETS[n]) for n in cams}
+    res["mapping the board"]["spread of the scale between caliscope cameras (ppm)"] = {
+        m: float(np.ptp([res["mapping the board"][n][m]["scale_ppm"] for n in cams])) for m in MAP_METHODS}
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

@@ -362,6 +362,39 @@ def test_real_photos_of_small_markers_map_and_match_the_printed_board(tmp_path):
     assert e["markers"] == 17 and e["rms_mm"] < 1.5 and abs(e["scale_ppm"]) < 5000, (e["rms_mm"], e["scale_ppm"])
 
 
+def test_a_real_webcams_video_of_a_flat_print_maps_to_its_layout(tmp_path):
+    """caliscope's cam 0 (a real 720p webcam, 48 frames of a flat ChArUco print, white markers on black):
+    ram calibrate, then ram map of its frames inverted. The map matches the printed layout to 0.105 mm RMS
+    once its scale is taken out (a print's own scale is not known) and its scale is +752 ppm (the inverted
+    print's ink spread and what the refiner leaves); with the camera calibrated in-process, OpenCV's corners
+    through the same bundle adjustment: SUBPIX 0.46 mm and +14400 ppm, APRILTAG 0.12 mm and +1570 ppm, ours
+    0.095 mm and +676 ppm (bench_real.py)."""
+    import cv2
+
+    from mapper.calibration.board import BoardConfig
+    from mapper.detection.video import open_video
+    from mapper.sim.scoring import map_errors
+
+    video = DATA / "caliscope" / "cam_0.mp4"
+    cam = tmp_path / "cam.yml"
+    res = subprocess.run([*RAM, "calibrate", str(video), "--squares", "4x5", "--square-mm", "54", "--marker-mm",
+                          "40.5", "--dictionary", "DICT_4X4_1000", "--invert", "--out", str(cam), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    (tmp_path / "frames").mkdir()
+    for k, gray in open_video(video):
+        cv2.imwrite(str(tmp_path / "frames" / f"{k:03d}.png"), 255 - gray)
+    out = tmp_path / "map.yml"
+    res = subprocess.run([*RAM, "map", str(tmp_path / "frames"), "--camera", str(cam), "--marker-mm", "40.5",
+                          "--dictionary", "DICT_4X4_1000", "--out", str(out), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    det = json.loads(out.with_suffix(".json").read_text())["detections"]
+    assert det["refined"] >= 0.9 * det["detections"]
+    e = map_errors(MarkerMap.load(out), dict(BoardConfig(4, 5, 54.0, 40.5, "DICT_4X4_1000").markers()))
+    assert e["markers"] == 10 and e["shape_rms_mm"] < 0.15 and abs(e["scale_ppm"]) < 1500, e
+
+
 def test_detect_writes_every_frames_corners(tmp_path):
     photos = DATA / "opencv_aruco_calibration"
     out = tmp_path / "det.json"

@@ -8,7 +8,7 @@ import numpy as np
 
 from ramdesign.errors import UserError
 from ramdesign.markermap import MarkerMap
-from ramdesign.transforms import rigid_fit
+from ramdesign.transforms import rigid_fit, transform_points
 from ramdesign.userfiles import read_json
 
 
@@ -34,7 +34,8 @@ def map_errors(mm: MarkerMap, truth: dict[int, np.ndarray]) -> dict:
     """Rigid alignment (no scale) of the map onto the truth over their common markers.
 
     truth: id -> (4,3) corners, meters. Returns rms_mm, scale_ppm (map size over true size, minus one),
-    markers, and the aligned errors (n,3) in meters (marker by marker, corners TL TR BR BL) with their ids.
+    shape_rms_mm (the RMS once the scale error is taken out too), markers, and the aligned errors (n,3) in
+    meters (marker by marker, corners TL TR BR BL) with their ids.
     """
     ids = [i for i in mm.ids if i in truth]
     A = np.vstack([mm.corners_m[i] for i in ids])
@@ -42,7 +43,11 @@ def map_errors(mm: MarkerMap, truth: dict[int, np.ndarray]) -> dict:
     T = rigid_fit(A, B)
     E = A @ T[:3, :3].T + T[:3, 3] - B
     scale = np.sum(np.linalg.norm(A - A.mean(0), axis=1)) / np.sum(np.linalg.norm(B - B.mean(0), axis=1)) - 1.0
+    # the shape alone: the map shrunk by its scale error first (a print's own scale is seldom known)
+    As = (A - A.mean(0)) / (1.0 + scale)
+    Es = transform_points(rigid_fit(As, B), As) - B
     return {"rms_mm": float(np.sqrt(np.mean(np.sum(E ** 2, axis=1))) * 1000.0), "scale_ppm": float(scale * 1e6),
+            "shape_rms_mm": float(np.sqrt(np.mean(np.sum(Es ** 2, axis=1))) * 1000.0),
             "markers": len(ids), "errors_m": E, "ids": ids, "R_truth_map": T[:3, :3]}
 
 

@@ -113,12 +113,15 @@ def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Ca
 
 
 def _add_consensus_edges(views: list[MarkerView], best: dict, *, rot_deg: float = 5.0,
-                         rel_dist: float = 0.05) -> None:
+                         rel_dist: float = 0.15) -> None:
     """Edges for the pairs that no unambiguous view relates: small or distant markers are ambiguous to IPPE
     (two poses fit their corners), so each frame offers up to 2 x 2 relative poses for a pair; the true one
     is the same in every frame, the wrong ones wander. Per pair, the candidate that the most frames agree
     with (within ``rot_deg`` and ``rel_dist`` of its distance) is taken, its cost raised so unambiguous
-    edges still win where they exist."""
+    edges still win where they exist. The rotation tells the candidates apart (IPPE's two poses of a marker
+    differ by tens of degrees, at nearly the same distance); the distance only keeps out a mismatch, and a
+    marker of 2-3 px modules has its distance from one frame's four corners uncertain by 5-15 % (the OpenCV
+    tutorial photos: the candidates that agree within 0.7-3.9 degrees differ by 7-13 % in distance)."""
     by_frame: dict[int, list[MarkerView]] = {}
     for v in views:
         by_frame.setdefault(v.frame, []).append(v)
