@@ -1,7 +1,10 @@
 """Renderer benchmark: frames per second at 1280x720 on one core, and edge bias, against plain supersampling.
 
 Both renderers run in this same process on the same frames: ours (closed-form pixel integration) and the
-baseline (4 x 4 point samples per pixel through the same pipeline). Figures go to docs/benchmarks.md.
+baseline (4 x 4 point samples per pixel through the same pipeline). Ours is timed twice: as ``ram simulate``
+renders by default, the lens's blur on 3 x 3 sub-pixels before each pixel integrates the light
+(``SimConfig.blur_subpixels``), and with the blur on whole pixels (``--blur-subpixels 1``, the older and
+faster model; the baseline blurs whole pixels too). Figures go to docs/benchmarks.md.
 
     python bench/bench_render.py [--frames 30] [--json out.json]
 """
@@ -44,11 +47,13 @@ def main() -> None:
     t0 = time.perf_counter()
     sim = Simulator(model, cam, SimConfig(trajectory="orbit", frames=450))
     setup_s = time.perf_counter() - t0
+    whole = Simulator(model, cam, SimConfig(trajectory="orbit", frames=450, blur_subpixels=1))
     base = Simulator(model, cam, SimConfig(trajectory="orbit", frames=450), point_samples=4)
     picks = np.linspace(0, 449, args.frames).astype(int)
-    times = {"ours": [], "baseline_4x4": []}
-    for k in picks:               # interleaved, so both see the same machine load
-        for name, s in (("ours", sim), ("baseline_4x4", base)):
+    runs = (("ours", sim), ("ours_blur_on_whole_pixels", whole), ("baseline_4x4", base))
+    times: dict[str, list[float]] = {name: [] for name, _ in runs}
+    for k in picks:               # interleaved, so all see the same machine load
+        for name, s in runs:
             t = time.perf_counter()
             s.frame(int(k))
             times[name].append(time.perf_counter() - t)
@@ -73,6 +78,8 @@ def main() -> None:
         "median_frame_s": {k: float(np.median(v)) for k, v in times.items()},
         "fps": {k: float(1.0 / np.median(v)) for k, v in times.items()},
         "speed_ratio_ours_over_baseline": float(np.median(times["baseline_4x4"]) / np.median(times["ours"])),
+        "speed_ratio_whole_pixel_blur_over_baseline": float(np.median(times["baseline_4x4"])
+                                                            / np.median(times["ours_blur_on_whole_pixels"])),
         "edge_bias": bias,
     }
     print(json.dumps(res, indent=2))

@@ -10,6 +10,7 @@ Videos are cached in outputs/bench/, keyed by their name.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -52,10 +53,23 @@ def design(name: str = "default", kwargs: dict | None = None) -> Path:
     return d / "design.yml"
 
 
+def _rendered_as_now(sim: Path, args: list[str]) -> bool:
+    """``sim`` is complete (truth.json) and was rendered with the blur model these args now give: a video
+    cached before the blur moved in front of the pixel's integration (``SimConfig.blur_subpixels``) is made
+    again."""
+    from mapper.sim.simulate import SimConfig
+
+    if not (sim / "truth.json").exists():
+        return False
+    want = int(args[args.index("--blur-subpixels") + 1]) if "--blur-subpixels" in args else SimConfig().blur_subpixels
+    had = json.loads((sim / "truth.json").read_text())["simulation"].get("blur_subpixels", 1)
+    return had == want
+
+
 def simulate(name: str, design_yml: Path, args: list[str]) -> Path:
     """The directory of ``ram simulate`` with ``args``, made once (truth.json marks it complete)."""
     sim = OUT / f"sim_{name}"
-    if not (sim / "truth.json").exists():
+    if not _rendered_as_now(sim, args):
         print(f"   simulating {name}", file=sys.stderr, flush=True)
         subprocess.run([*RAM, "simulate", "--design", str(design_yml), *args, "--out", str(sim), "--force",
                         "--quiet"], check=True)

@@ -135,6 +135,9 @@ def register(sub) -> None:
     p.add_argument("--distance-m", type=_pair, help="camera distance range MIN,MAX in meters")
     p.add_argument("--noise-sigma-dn", type=float, default=2.0, help="read noise sigma, grey levels (default 2)")
     p.add_argument("--blur-px", type=_pair, default=(0.4, 1.0), help="optical blur sigma range MIN,MAX (default 0.4,1.0)")
+    p.add_argument("--blur-subpixels", type=int, default=3,
+                   help="the blur is applied on N x N sub-pixels before each pixel integrates the light, as a lens "
+                        "does (default 3; 1: on whole pixels, the faster, older model)")
     p.add_argument("--exposure-fraction", type=float, default=0.0,
                    help="motion blur: shutter-open share of the frame interval (default 0; handheld 0.15)")
     p.add_argument("--occluder-prob", type=float, default=0.0, help="probability of an occluder per frame (default 0)")
@@ -203,6 +206,7 @@ def run(args) -> int:
                     as_built_mm=args.as_built_mm,
                     as_built_deg=args.as_built_deg, print_scale=args.print_scale, distance_m=args.distance_m,
                     n_stations=args.stations, noise_sigma_dn=args.noise_sigma_dn, blur_px=tuple(args.blur_px),
+                    blur_subpixels=args.blur_subpixels,
                     exposure_fraction=args.exposure_fraction, occluder_prob=args.occluder_prob, camera_profile=args.camera_profile,
                     jpeg_quality=args.jpeg_quality, rolling_shutter_ms=args.rolling_shutter_ms)
     run_simulate(args.design, args.camera, cfg, args.out, force=args.force, quiet=args.quiet)

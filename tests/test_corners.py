@@ -67,7 +67,8 @@ def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames:
 
 @pytest.mark.parametrize("processing", [GAMMA_22, PROFILES["webcam"], PROFILES["phone"]], ids=lambda p: p.name)
 def test_corners_are_unbiased_through_camera_processing(processing):
-    rms, ppm, refined, sigma = _score(processing)
+    """With the pixel sites' blur measured first from the video, as the commands do."""
+    rms, ppm, refined, sigma = _score(processing, site_blur=[])
     assert abs(ppm) < 100, ppm
     assert rms < 0.07, rms
     assert refined > 0.75, refined
@@ -91,16 +92,17 @@ BAYER_BILINEAR = CameraProcessing("bayer", bayer=True, demosaic="bilinear")
 
 @pytest.mark.slow
 def test_pixel_site_blur_is_measured_and_taken_off_the_corners():
-    """Bilinear demosaicing blurs the four sites of the mosaic differently (by about half a px^2 between
-    the most and least blurred); measured from a video's first frames, modelling it takes a fifth or more
-    off the corners' error. A grey sensor's sites measure alike and its corners do not change."""
+    """Bilinear demosaicing blurs the four sites of the mosaic differently (by about 0.3 px^2 between
+    the most and least blurred); measured from a video's first frames, modelling it takes about an eighth
+    off the corners' error over these 8 frames (0.033 -> 0.029 px; a fifth and more while the simulator
+    blurred whole pixels, which exaggerated the sites' differences). A grey sensor's sites measure alike and its corners do not change."""
     rms0, ppm0, _, _ = _score(BAYER_BILINEAR, frames=8)
     measured = []
     rms1, ppm1, _, _ = _score(BAYER_BILINEAR, frames=8, site_blur=measured)
     est = measured[0]
     spread = sb.spread_px2(est.var_px2)
-    assert est.edges >= 100 and spread > 0.3, (est.edges, est.var_px2)
-    assert rms1 < 0.8 * rms0 and abs(ppm1) < 100, (rms0, rms1, ppm1)
+    assert est.edges >= 100 and spread > 2 * sb.MIN_SPREAD_PX2, (est.edges, est.var_px2)
+    assert rms1 < 0.93 * rms0 and abs(ppm1) < 100, (rms0, rms1, ppm1)
     lin0, _, _, _ = _score(PROFILES["linear"], frames=8)
     lin1, _, _, _ = _score(PROFILES["linear"], frames=8, site_blur=measured)
     assert np.abs(measured[1].var_px2).max() < 0.03, measured[1].var_px2

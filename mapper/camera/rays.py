@@ -131,5 +131,27 @@ class RayMap:
             xy, comps = camera.unproject(uv), ()
         return cls(camera, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), comps)
 
+    def subdivided(self, n: int) -> "RayMap":
+        """The rays of the n x n sub-pixels of every pixel, for ``camera.scaled(n)``: each sub-pixel's ray
+        from its pixel's ray and Jacobian (first order inside the pixel, the affine footprint the renderer
+        integrates every pixel over, so the sub-pixels tile each pixel's footprint exactly), its Jacobian
+        the pixel's over n. Undistorting the n^2 sub-pixels instead took 4.3 s (n = 2) and 9.8 s (n = 3) for
+        a 1280 x 720 camera; this takes 0.1 s."""
+        if n == 1:
+            return self
+        if not self.J:
+            raise ValueError("subdividing a ray map needs its Jacobians")
+        H, W = self.x.shape
+        d = (np.arange(n) - (n - 1) / 2.0) / n              # sub-pixel centres' offsets from the pixel's, px
+
+        def fine(c, ju, jv):
+            out = c[:, None, :, None] + ju[:, None, :, None] * d[None, None, None, :] \
+                + jv[:, None, :, None] * d[None, :, None, None]
+            return np.ascontiguousarray(out.reshape(H * n, W * n))
+
+        J00, J01, J10, J11 = self.J
+        comps = tuple(np.ascontiguousarray(np.repeat(np.repeat(j / n, n, axis=0), n, axis=1)) for j in self.J)
+        return RayMap(self.camera.scaled(n), fine(self.x, J00, J01), fine(self.y, J10, J11), comps)
+
     def ensure(self, boxes) -> None:
         """Every pixel's ray is already there (the interface of ``rays.LazyRays``, which fills on demand)."""

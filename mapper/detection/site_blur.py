@@ -15,15 +15,17 @@ the freely fitted site variances to 0.007 px^2 RMS over all directions, and fitt
 with no extra parameter per edge.
 
 ``estimate`` fits a video's first frames with a free blur per site and solves V_c by least squares over the
-edges with pixels enough at every site. It is modelled only on evidence: the twelve components differ
-from zero significantly (chi2), the sites' blurs differ materially (MIN_SPREAD_PX2), and the edges fit
-better with it. Measured spreads: simulated webcam 0.63 px^2, phone 0.30, filmic 0.14, random cameras
-0.34 and 0.087 (the last fits 1 % better with it, its worst station moved 0.004 mm); the linear sensor
-0.016 (chi2 12: alike); caliscope's four real webcams 0.016-0.067 px^2 (chi2 5-148), where the one whose
-pattern was significant (cam 3, 0.067 px^2: sharpened edges of 0.2-0.4 px blur, on which a free blur per
-site is unstable) lost accuracy with it (corners 0.33 -> 0.43 px from the board's saddle points): below
-0.1 px^2 the sites are modelled alike. A grey sensor, a camera that scales its image or one with another
-mosaic shows no pattern and keeps the plain fit: the estimate needs no knowledge of the camera.
+edges with pixels enough at every site. It is modelled only on evidence: the twelve components differ from
+zero significantly (chi2), the sites' blurs differ materially (MIN_SPREAD_PX2), and the edges fit better with
+it. Measured spreads (while the simulator blurred whole pixels, which exaggerated them: bilinear demosaicing
+alone 0.5 -> 0.29 px^2 with the lens's blur ahead of the pixel's integration): simulated webcam 0.63 px^2,
+phone 0.30, filmic 0.14, random cameras 0.34 and 0.087 (the last fits 1 % better with it, its worst station
+moved 0.004 mm); the linear sensor 0.016 (chi2 12: alike); caliscope's four real webcams 0.016-0.067 px^2
+(chi2 5-148), where the one whose pattern was significant (cam 3, 0.067 px^2: sharpened edges of 0.2-0.4 px
+blur, on which a free blur per site is unstable) lost accuracy with it (corners 0.33 -> 0.43 px from the
+board's saddle points): below 0.1 px^2 the sites are modelled alike. A grey sensor, a camera that scales its
+image or one with another mosaic shows no pattern and keeps the plain fit: the estimate needs no knowledge of
+the camera.
 """
 
 from __future__ import annotations

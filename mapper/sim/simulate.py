@@ -47,6 +47,8 @@ class SimConfig:
     noise_sigma_dn: float = 2.0
     shot_noise_dn: float = 0.01       # shot-noise variance per DN of signal
     blur_px: tuple[float, float] = (0.4, 1.0)
+    blur_subpixels: int = 3           # the lens's blur applied on n x n sub-pixels, before the pixel integrates
+                                      # the light (1: on whole pixels, after it; see ``Simulator.camera_image``)
     exposure_fraction: float = 0.0    # motion blur: share of the frame interval the shutter is open
     vignetting: float = 0.15
     exposure_jitter: float = 0.05
@@ -76,6 +78,8 @@ class SimConfig:
         if self.rolling_shutter_ms is not None and not (0 <= self.rolling_shutter_ms < 1000.0 / self.fps):
             raise UserError(f"--rolling-shutter-ms must be between 0 and the frame interval, got "
                             f"{self.rolling_shutter_ms:g}")
+        if not 1 <= self.blur_subpixels <= 4:
+            raise UserError(f"--blur-subpixels must be 1..4, got {self.blur_subpixels}")
         if self.as_built_mm < 0 or self.as_built_deg < 0:
             raise UserError("--as-built-mm and --as-built-deg must not be negative")
         if self.distance_m is not None and not (0 < self.distance_m[0] <= self.distance_m[1]):
@@ -151,19 +155,31 @@ class Simulator:
         rng = np.random.default_rng([self._frame_seed.entropy, k])
         T = self.trajectory.T_cam_ram[k]
         rows = self.row_poses(k) if self.processing.rolling_shutter_ms > 0 else None
-        value, cover = render_layers(self.rays, self.layers, T, self.shade(T), point_samples=self.point_samples,
-                                     row_poses=rows)
+        n = cfg.blur_subpixels if self.point_samples is None else 1
+        rays = self._subpixel_rays(n)
+        value, cover = render_layers(rays, self.layers, T, self.shade(T), point_samples=self.point_samples,
+                                     row_poses=None if rows is None else np.repeat(rows, n, axis=0))
         R_world_cam = invert_T(self.trajectory.T_cam_world[k])[:3, :3]
-        bg = background_image(self.rays, self.texture, R_world_cam)
+        bg = background_image(rays, self.texture, R_world_cam)
         img = (value + (1.0 - cover) * bg).astype(np.float32)
         corners = self._visible_corners(T, rows)
         if cfg.occluder_prob > 0 and rng.uniform() < cfg.occluder_prob and corners:
             allc = np.vstack(list(corners.values()))
-            occ = effects.occluder_mask(img.shape, rng, np.r_[allc.min(axis=0), allc.max(axis=0)])
-            img = img * (1 - occ) + occ * float(rng.uniform(0.15, 0.5))
+            occ = effects.occluder_mask((self.camera.height, self.camera.width), rng,
+                                        np.r_[allc.min(axis=0), allc.max(axis=0)])
+            occ_n = np.repeat(np.repeat(occ, n, axis=0), n, axis=1)
+            img = img * (1 - occ_n) + occ_n * float(rng.uniform(0.15, 0.5))
             corners = {mid: c for mid, c in corners.items() if not _quad_touches(occ, c)}
         img = effects.vignetting(img, cfg.vignetting) * np.float32(235.0 * self._gain[k])
-        img = effects.optical_blur(img, float(rng.uniform(*cfg.blur_px)))
+        # the lens blurs the light before each pixel integrates it: blurring the integrated pixels instead
+        # (n = 1) gives an edge a profile whose shape depends on where it falls between pixel centres, which
+        # no lens does: a marker whose sides lie along the pixel axes then kept 0.013 px of corner bias on
+        # the linear sensor and 0.046 px through the webcam's processing, against 0.006 and 0.018 px with
+        # n = 3 (``bench/bench_phase_bias.py``; 1D edge fits: 0.03-0.05 px peak to peak over the phase with
+        # n = 1, 0.001-0.01 px with n = 3 and with an exact continuous blur)
+        img = effects.optical_blur(img, float(rng.uniform(*cfg.blur_px)) * n)
+        if n > 1:
+            img = img.reshape(self.camera.height, n, self.camera.width, n).mean(axis=(1, 3))
         if cfg.exposure_fraction > 0 or cfg.trajectory == "handheld":
             frac = cfg.exposure_fraction or 0.15
             dx, dy = self._image_motion(k) * frac
@@ -175,6 +191,15 @@ class Simulator:
         if self.trajectory.station[k] >= 0:
             truth["station"] = int(self.trajectory.station[k])
         return out, truth
+
+    def _subpixel_rays(self, n: int) -> RayMap:
+        """The ray map of n x n sub-pixels a pixel (``RayMap.subdivided``), made on first use."""
+        if n == 1:
+            return self.rays
+        cache = self.__dict__.setdefault("_subpixel_cache", {})
+        if n not in cache:
+            cache[n] = self.rays.subdivided(n)
+        return cache[n]
 
     def frame(self, k: int) -> tuple[np.ndarray, dict]:
         """(the grey image (H,W) uint8 a reader of the video gets for frame k, after the camera's compression;
