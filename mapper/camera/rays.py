@@ -107,6 +107,27 @@ def _summed_area(done: np.ndarray) -> np.ndarray:
     return S
 
 
+@dataclass(frozen=True)
+class PixelWindow:
+    """A box of a camera's image, at ``n`` x ``n`` sub-pixels a pixel: the size and projection a renderer needs
+    for a crop, which is no camera of its own (its principal point may lie outside it)."""
+
+    camera: Camera
+    x0: int
+    y0: int
+    width: int                 # in the window's own (sub-)pixels
+    height: int
+    n: int = 1
+
+    def project(self, p_cam: np.ndarray) -> np.ndarray:
+        uv = self.camera.project(p_cam)
+        return (uv - (self.x0, self.y0) + 0.5) * self.n - 0.5
+
+    def scaled(self, factor: int) -> "PixelWindow":
+        return PixelWindow(self.camera, self.x0, self.y0, self.width * factor, self.height * factor,
+                           self.n * factor)
+
+
 @dataclass
 class RayMap:
     """Per-pixel undistorted rays and their Jacobians d xy / d uv for one camera, as (H,W) component planes.
@@ -114,7 +135,7 @@ class RayMap:
     Computed once per camera (a Newton solve per pixel); each frame then only applies homographies.
     """
 
-    camera: Camera
+    camera: Camera | PixelWindow
     x: np.ndarray = field(repr=False)
     y: np.ndarray = field(repr=False)
     J: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(repr=False)   # J00, J01, J10, J11
@@ -130,6 +151,13 @@ class RayMap:
         else:
             xy, comps = camera.unproject(uv), ()
         return cls(camera, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), comps)
+
+    def window(self, x0: int, x1: int, y0: int, y1: int) -> "RayMap":
+        """The rays of the pixels [y0:y1, x0:x1], for the same lens seen through that window (a camera of the
+        window's size whose principal point is moved by (-x0, -y0))."""
+        sl = (slice(y0, y1), slice(x0, x1))
+        return RayMap(PixelWindow(self.camera, x0, y0, x1 - x0, y1 - y0), self.x[sl], self.y[sl],
+                      tuple(j[sl] for j in self.J))
 
     def subdivided(self, n: int) -> "RayMap":
         """The rays of the n x n sub-pixels of every pixel, for ``camera.scaled(n)``: each sub-pixel's ray

@@ -84,6 +84,35 @@ def _bbox(camera: Camera, T_cam_layer: np.ndarray, outline: np.ndarray, margin: 
     return x0, x1, y0, y1
 
 
+def _union(boxes) -> tuple[int, int, int, int] | None:
+    boxes = [b for b in boxes if b is not None]
+    if not boxes:
+        return None
+    return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes), max(b[3] for b in boxes))
+
+
+def _layer_box(cam: Camera, layer: Layer, T_cam_ram: np.ndarray, row_poses: np.ndarray | None):
+    """A layer's pixel box (x0, x1, y0, y1), or None; with a rolling shutter, over its first, middle and last
+    rows' poses too."""
+    outline = layer.texture.outline()
+    box = _bbox(cam, T_cam_ram @ layer.T_ram_layer, outline)
+    if row_poses is None:
+        return box
+    return _union([box, *(_bbox(cam, row_poses[r] @ layer.T_ram_layer, outline)
+                          for r in (0, len(row_poses) // 2, -1))])
+
+
+def layers_box(cam: Camera, layers: list[Layer], T_cam_ram: np.ndarray,
+               row_poses: np.ndarray | None = None) -> tuple[int, int, int, int] | None:
+    """The pixel box (x0, x1, y0, y1) holding every front-facing layer ``render_layers`` would draw, or None."""
+    boxes = []
+    for layer in layers:
+        T = T_cam_ram @ layer.T_ram_layer
+        if T[:3, 2] @ T[:3, 3] < 0:
+            boxes.append(_layer_box(cam, layer, T_cam_ram, row_poses))
+    return _union(boxes)
+
+
 def render_layers(rays: RayMap, layers: list[Layer], T_cam_ram: np.ndarray, shade: dict[str, float], *,
                   point_samples: int | None = None,
                   row_poses: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -105,12 +134,7 @@ def render_layers(rays: RayMap, layers: list[Layer], T_cam_ram: np.ndarray, shad
         if n_cam @ o_cam >= 0:          # back face: the camera sits behind the plane
             continue
         tex = layer.texture
-        box = _bbox(cam, T, tex.outline())
-        if row_poses is not None:
-            boxes = [b for b in (box, *(_bbox(cam, row_poses[r] @ layer.T_ram_layer, tex.outline())
-                                        for r in (0, len(row_poses) // 2, -1))) if b is not None]
-            box = (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
-                   max(b[3] for b in boxes)) if boxes else None
+        box = _layer_box(cam, layer, T_cam_ram, row_poses)
         if box is None:
             continue
         x0, x1, y0, y1 = box

@@ -21,7 +21,7 @@ from mapper.sim.background import background_image, environment_texture
 from mapper.camera import Camera
 from mapper.camera.rays import RayMap
 from mapper.sim.camera_processing import PROFILE_NAMES, CameraProcessing, camera_profile
-from mapper.sim.render import render_layers
+from mapper.sim.render import layers_box, render_layers
 from mapper.sim.target import TargetModel
 from mapper.sim.trajectory import Trajectory, orbit, stations
 
@@ -156,30 +156,42 @@ class Simulator:
         T = self.trajectory.T_cam_ram[k]
         rows = self.row_poses(k) if self.processing.rolling_shutter_ms > 0 else None
         n = cfg.blur_subpixels if self.point_samples is None else 1
-        rays = self._subpixel_rays(n)
-        value, cover = render_layers(rays, self.layers, T, self.shade(T), point_samples=self.point_samples,
-                                     row_poses=None if rows is None else np.repeat(rows, n, axis=0))
         R_world_cam = invert_T(self.trajectory.T_cam_world[k])[:3, :3]
-        bg = background_image(rays, self.texture, R_world_cam)
-        img = (value + (1.0 - cover) * bg).astype(np.float32)
+        bg = background_image(self.rays, self.texture, R_world_cam)
         corners = self._visible_corners(T, rows)
+        occ = None
         if cfg.occluder_prob > 0 and rng.uniform() < cfg.occluder_prob and corners:
             allc = np.vstack(list(corners.values()))
-            occ = effects.occluder_mask((self.camera.height, self.camera.width), rng,
-                                        np.r_[allc.min(axis=0), allc.max(axis=0)])
-            occ_n = np.repeat(np.repeat(occ, n, axis=0), n, axis=1)
-            img = img * (1 - occ_n) + occ_n * float(rng.uniform(0.15, 0.5))
+            occ = effects.occluder_mask(bg.shape, rng, np.r_[allc.min(axis=0), allc.max(axis=0)])
+            occ_level = float(rng.uniform(0.15, 0.5))
             corners = {mid: c for mid, c in corners.items() if not _quad_touches(occ, c)}
-        img = effects.vignetting(img, cfg.vignetting) * np.float32(235.0 * self._gain[k])
+        sigma_px = float(rng.uniform(*cfg.blur_px))
         # the lens blurs the light before each pixel integrates it: blurring the integrated pixels instead
         # (n = 1) gives an edge a profile whose shape depends on where it falls between pixel centres, which
         # no lens does: a marker whose sides lie along the pixel axes then kept 0.013 px of corner bias on
         # the linear sensor and 0.046 px through the webcam's processing, against 0.006 and 0.018 px with
         # n = 3 (``bench/bench_phase_bias.py``; 1D edge fits: 0.03-0.05 px peak to peak over the phase with
-        # n = 1, 0.001-0.01 px with n = 3 and with an exact continuous blur)
-        img = effects.optical_blur(img, float(rng.uniform(*cfg.blur_px)) * n)
+        # n = 1, 0.001-0.01 px with n = 3 and with an exact continuous blur). The sub-pixels are rendered
+        # only in the box round the target (the blur's reach beyond it): outside, the background is all
+        # there is and needs no sub-pixel accuracy.
+        box = (0, self.camera.width, 0, self.camera.height) if n == 1 else \
+            _grown(layers_box(self.camera, self.layers, T, rows), math.ceil(3.0 * cfg.blur_px[1]) + 2,
+                   self.camera.width, self.camera.height)
+        img = bg if occ is None else bg * (1 - occ) + occ * occ_level
         if n > 1:
-            img = img.reshape(self.camera.height, n, self.camera.width, n).mean(axis=(1, 3))
+            img = effects.optical_blur(img, sigma_px)
+        if box is not None:
+            x0, x1, y0, y1 = box
+            rays = self.rays.window(*box).subdivided(n)
+            value, cover = render_layers(rays, self.layers, T, self.shade(T), point_samples=self.point_samples,
+                                         row_poses=None if rows is None else np.repeat(rows[y0:y1], n, axis=0))
+            fine = (value + (1.0 - cover) * _repeated(bg[y0:y1, x0:x1], n)).astype(np.float32)
+            if occ is not None:
+                occ_n = _repeated(occ[y0:y1, x0:x1], n)
+                fine = fine * (1 - occ_n) + occ_n * occ_level
+            fine = effects.optical_blur(fine, sigma_px * n)
+            img[y0:y1, x0:x1] = fine.reshape(y1 - y0, n, x1 - x0, n).mean(axis=(1, 3)) if n > 1 else fine
+        img = effects.vignetting(img, cfg.vignetting) * np.float32(235.0 * self._gain[k])
         if cfg.exposure_fraction > 0 or cfg.trajectory == "handheld":
             frac = cfg.exposure_fraction or 0.15
             dx, dy = self._image_motion(k) * frac
@@ -191,15 +203,6 @@ class Simulator:
         if self.trajectory.station[k] >= 0:
             truth["station"] = int(self.trajectory.station[k])
         return out, truth
-
-    def _subpixel_rays(self, n: int) -> RayMap:
-        """The ray map of n x n sub-pixels a pixel (``RayMap.subdivided``), made on first use."""
-        if n == 1:
-            return self.rays
-        cache = self.__dict__.setdefault("_subpixel_cache", {})
-        if n not in cache:
-            cache[n] = self.rays.subdivided(n)
-        return cache[n]
 
     def frame(self, k: int) -> tuple[np.ndarray, dict]:
         """(the grey image (H,W) uint8 a reader of the video gets for frame k, after the camera's compression;
@@ -280,6 +283,19 @@ class Simulator:
         ub = self.camera.project(transform_points(b, c[None]))[0]
         steps = max(min(k + 1, len(T) - 1) - max(k - 1, 0), 1)
         return (ub - ua) / steps
+
+
+def _grown(box, margin: int, width: int, height: int):
+    """A pixel box (x0, x1, y0, y1) grown by ``margin`` px on every side within the image; None stays None."""
+    if box is None:
+        return None
+    x0, x1, y0, y1 = box
+    return max(x0 - margin, 0), min(x1 + margin, width), max(y0 - margin, 0), min(y1 + margin, height)
+
+
+def _repeated(img: np.ndarray, n: int) -> np.ndarray:
+    """Each pixel as n x n equal sub-pixels."""
+    return img if n == 1 else np.repeat(np.repeat(img, n, axis=0), n, axis=1)
 
 
 def _quad_touches(mask: np.ndarray, quad: np.ndarray) -> bool:
