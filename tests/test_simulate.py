@@ -119,6 +119,19 @@ def test_deterministic_for_a_seed(design, small_camera):
     assert not np.array_equal(a[0], c[0])
 
 
+def test_frames_rendered_on_threads_are_the_serial_ones(design, small_camera):
+    """``ram simulate`` renders ahead on threads; each frame's own generator makes the order irrelevant."""
+    from mapper.sim.simulate_cmd import rendered_in_order
+
+    cam, _ = small_camera
+    sim = Simulator(_model(design), cam, SimConfig(frames=6, seed=3, occluder_prob=0.5, camera_profile="webcam"))
+    threaded = list(rendered_in_order(sim, workers=3))
+    assert len(threaded) == 6
+    for k, (img, truth) in enumerate(threaded):
+        serial = sim.camera_image(k)
+        assert np.array_equal(img, serial[0]) and truth == serial[1]
+
+
 def test_as_built_deviations_have_the_asked_size(design):
     base = _model(design)
     built = base.as_built(np.random.default_rng(5), offset_rms_mm=1.0, turn_rms_deg=1.0)

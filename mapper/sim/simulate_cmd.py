@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -15,6 +19,25 @@ from ramdesign.provenance import provenance
 from mapper.camera import Camera, thesis_webcam
 from mapper.sim.simulate import SimConfig, Simulator
 from mapper.sim.target import TargetModel
+
+
+def rendered_in_order(sim: Simulator, workers: int | None = None) -> Iterator[tuple[np.ndarray, dict]]:
+    """``sim.camera_image(k)`` for k = 0, 1, ..., rendered ahead on ``workers`` threads (default: one a core,
+    at most 4): the renderer's work is numpy's and OpenCV's on large arrays, which run outside the GIL. Each
+    frame draws from its own generator, so the frames are the same whatever the threads. Stopping early (an
+    interrupt) drops the frames not yet started; those being rendered finish first."""
+    workers = max(1, workers or min(os.cpu_count() or 1, 4))
+    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="render")
+    pending: deque = deque()
+    try:
+        for k in range(len(sim)):
+            pending.append(pool.submit(sim.camera_image, k))
+            if len(pending) > workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict]:
@@ -31,8 +54,7 @@ def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict
     frames = []
     progress = bar(total=len(sim), desc="rendering", enabled=not quiet)
     try:
-        for k in range(len(sim)):
-            img, truth = sim.camera_image(k)
+        for img, truth in rendered_in_order(sim):
             writer.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))   # MJPEG wants 3 channels
             frames.append(truth)
             progress.update(1)
