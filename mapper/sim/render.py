@@ -84,6 +84,11 @@ def _bbox(camera: Camera, T_cam_layer: np.ndarray, outline: np.ndarray, margin: 
     return x0, x1, y0, y1
 
 
+def _faces_camera(T_cam_layer: np.ndarray) -> bool:
+    """The layer's front (+z) faces the camera: a back face, with the camera behind its plane, is not drawn."""
+    return bool(T_cam_layer[:3, 2] @ T_cam_layer[:3, 3] < 0)
+
+
 def _union(boxes) -> tuple[int, int, int, int] | None:
     boxes = [b for b in boxes if b is not None]
     if not boxes:
@@ -107,8 +112,7 @@ def layers_box(cam: Camera, layers: list[Layer], T_cam_ram: np.ndarray,
     """The pixel box (x0, x1, y0, y1) holding every front-facing layer ``render_layers`` would draw, or None."""
     boxes = []
     for layer in layers:
-        T = T_cam_ram @ layer.T_ram_layer
-        if T[:3, 2] @ T[:3, 3] < 0:
+        if _faces_camera(T_cam_ram @ layer.T_ram_layer):
             boxes.append(_layer_box(cam, layer, T_cam_ram, row_poses))
     return _union(boxes)
 
@@ -130,9 +134,9 @@ def render_layers(rays: RayMap, layers: list[Layer], T_cam_ram: np.ndarray, shad
     cover = np.zeros((cam.height, cam.width))
     for layer in layers:
         T = T_cam_ram @ layer.T_ram_layer
-        n_cam, o_cam = T[:3, 2], T[:3, 3]
-        if n_cam @ o_cam >= 0:          # back face: the camera sits behind the plane
+        if not _faces_camera(T):
             continue
+        o_cam = T[:3, 3]
         tex = layer.texture
         box = _layer_box(cam, layer, T_cam_ram, row_poses)
         if box is None:
