@@ -7,9 +7,9 @@ reported covariance is (share of corners within their 2-sigma ellipse, 2D 95.45 
 same run on the same markers: OpenCV's CORNER_REFINE_SUBPIX (the detector our refinement starts from) and
 CORNER_REFINE_APRILTAG (a second detection, matched by id). Refinement time per frame on one core. Ours
 measures the camera's pixel-site blur from the first frames first, as every command does (``site_blur``);
-``--no-site-blur`` leaves it out.
+``--no-site-blur`` leaves it out. ``--seeds`` adds the held-out cameras of ``bench_heldout.py`` (their orbits).
 
-    python bench/bench_corners.py [--cameras linear,webcam] [--no-site-blur] [--json out.json]
+    python bench/bench_corners.py [--cameras linear,webcam] [--seeds 34,36] [--no-site-blur] [--json out.json]
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import CHI2_2D_2SIGMA, orbit, perimeter_px, runs_arg  # noqa: E402
+from common import CHI2_2D_2SIGMA, heldout_orbit, orbit, perimeter_px, runs_arg, seeds_arg  # noqa: E402
 
 
 def stats(errs: list[np.ndarray], per: list[float]) -> dict:
@@ -108,14 +108,19 @@ def measure(sim: Path, with_site_blur: bool = True) -> dict:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--cameras", help="camera runs to measure (default: all of common.CAMERA_RUNS)")
+    ap.add_argument("--cameras", help="camera runs to measure (default: all of common.CAMERA_RUNS, "
+                    "none with --seeds alone)")
     ap.add_argument("--json")
+    ap.add_argument("--seeds", help="held-out cameras to add, '31-38' or '34,36' (bench_heldout.py's)")
     ap.add_argument("--no-site-blur", action="store_true", help="every pixel site blurs alike (as before)")
     args = ap.parse_args()
     res = {}
-    for run in runs_arg(args.cameras):
+    for run in runs_arg(args.cameras) if args.cameras or not args.seeds else []:
         print(f"== corners, camera {run}", file=sys.stderr, flush=True)
         res[run] = measure(orbit(run), not args.no_site_blur)
+    for seed in seeds_arg(args.seeds) if args.seeds else []:
+        print(f"== corners, held-out camera {seed}", file=sys.stderr, flush=True)
+        res[f"heldout {seed}"] = measure(heldout_orbit(seed), not args.no_site_blur)
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

@@ -33,20 +33,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_estimate import frames_of, ours  # noqa: E402
 from bench_estimate import score as score_poses  # noqa: E402
 from bench_map import score as score_map  # noqa: E402
-from common import OUT, RAM, design, simulate  # noqa: E402
+from common import OUT, RAM, design, heldout_orbit, heldout_stations, seeds_arg  # noqa: E402
 
 # the issue's goals for each non-linear camera (map from a 300-450 frame orbit; stations at 1.2-1.9 m)
 GOALS = {"map_rms_mm": 0.03, "map_scale_ppm": 100.0, "median_mm": 0.3, "worst_barycentre_mm": 0.2,
          "rotation_deg": 0.02}
-
-
-def seeds_arg(value: str) -> list[int]:
-    """'31-38' or '31,35,40'."""
-    out: list[int] = []
-    for part in value.split(","):
-        a, _, b = part.partition("-")
-        out.extend(range(int(a), int(b or a) + 1))
-    return out
 
 
 def one_seed(seed: int) -> dict:
@@ -54,10 +45,8 @@ def one_seed(seed: int) -> dict:
     from mapper.camera import Camera
     from ramdesign.markermap import MarkerMap
 
-    cam_args = ["--camera-profile", "random", "--seed", str(seed), "--target-seed", "0"]
     dyml = design()
-    orb = simulate(f"heldout_orbit450_{seed}", dyml, ["--trajectory", "orbit", "--frames", "450", *cam_args])
-    sta = simulate(f"heldout_stations5x30_{seed}", dyml, ["--trajectory", "stations", "--frames", "150", *cam_args])
+    orb, sta = heldout_orbit(seed), heldout_stations(seed)
     truth_o = json.loads((orb / "truth.json").read_text())
     truth = {int(k): np.array(v) for k, v in truth_o["markers"].items()}
     dmap = MarkerMap.load(dyml)

@@ -93,6 +93,32 @@ def stations(run: str) -> Path:
                                                             "--target-seed", "0", *camera_args(run)])
 
 
+def heldout_args(seed: int) -> list[str]:
+    """The held-out camera drawn by ``seed`` (``camera_processing.random_camera``) on the default as-built target."""
+    return ["--camera-profile", "random", "--seed", str(seed), "--target-seed", "0"]
+
+
+def heldout_orbit(seed: int) -> Path:
+    """The 450-frame orbit through held-out camera ``seed`` (``bench_heldout.py``)."""
+    return simulate(f"heldout_orbit450_{seed}", design(), ["--trajectory", "orbit", "--frames", "450",
+                                                           *heldout_args(seed)])
+
+
+def heldout_stations(seed: int) -> Path:
+    """Five static stations through held-out camera ``seed``, as ``stations`` for the named runs."""
+    return simulate(f"heldout_stations5x30_{seed}", design(), ["--trajectory", "stations", "--frames", "150",
+                                                               *heldout_args(seed)])
+
+
+def seeds_arg(value: str) -> list[int]:
+    """'31-38' or '31,35,40'."""
+    out: list[int] = []
+    for part in value.split(","):
+        a, _, b = part.partition("-")
+        out.extend(range(int(a), int(b or a) + 1))
+    return out
+
+
 def runs_arg(value: str | None) -> list[str]:
     """--cameras a,b,...: a subset of CAMERA_RUNS (all by default)."""
     if not value:

@@ -272,12 +272,15 @@ def normal_equations(P, w, lam):
     ic = np.arange(G - nI, G)
     r, Jf, Jm, Ji = bundle.corner_residuals(P)
     a = P.active.astype(float)[:, None] * w                       # (O,4)
+    s = P.shape
+    L = a[..., None, None] * np.stack([np.stack([s[..., 0], s[..., 1]], -1), np.stack([s[..., 1], s[..., 2]], -1)],
+                                      -2)                          # (O,4,2,2) each corner's information
 
-    def gram(A, B):              # per observation, sum over corners and axes of a A^T B
-        return np.einsum("ok,okri,okrj->oij", a, A, B)
+    def gram(A, B):              # per observation, sum over corners of A^T L B
+        return np.einsum("okri,okrs,oksj->oij", A, L, B)
 
     def score(J):
-        return np.einsum("ok,okri,okr->oi", a, J, r)
+        return np.einsum("okri,okrs,oks->oi", J, L, r)
 
     U, bf = np.zeros((F, 6, 6)), np.zeros((F, 6))
     V, bg = np.zeros((G + 1, G + 1)), np.zeros(G + 1)
@@ -294,7 +297,7 @@ def normal_equations(P, w, lam):
         np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
         bg[ic] += score(Ji).sum(axis=0)
         np.add.at(Wi, P.obs_f, gram(Ji, Jf))
-    cost = float(np.sum(a[..., None] * r * r))
+    cost = float(np.einsum("okr,okrs,oks->", r, L, r))
     V, bg = V[:G, :G], bg[:G]
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)

@@ -54,12 +54,16 @@ def test_jacobians_match_finite_differences(rng, intr):
 @pytest.mark.parametrize("intr", [False, True])
 def test_compiled_normal_equations_match_the_numpy_jacobians(rng, intr):
     # the compiled blocks and frame elimination against the same sums from corner_residuals' Jacobians, with
-    # the root's observations (no global columns), one observation out of use and uneven corner weights
+    # the root's observations (no global columns), one observation out of use, uneven corner weights and
+    # anisotropic corner noise (each corner's information a random 2 x 2 shape)
     import oracles
 
     P = _problem(rng, intr=intr, F=7, M=5)
     P.active[3] = False
     w = rng.uniform(0.5, 2.0, (len(P.obs_f), 4))
+    A = rng.normal(0, 1, (len(P.obs_f), 4, 2, 2))
+    S2 = A @ A.transpose(0, 1, 3, 2) + 0.1 * np.eye(2)
+    P.shape = np.stack([S2[..., 0, 0], S2[..., 0, 1], S2[..., 1, 1]], axis=-1)
     ne = bundle.normal_equations(P, w, 1e-3)
     S, rhs, Uinv, bf, cost, Wo, Wi = oracles.normal_equations(P, w, 1e-3)
     for got, want in ((ne.S, S), (ne.rhs, rhs), (ne.Uinv, Uinv), (ne.bf, bf), (ne.Wo, Wo), (ne.Wi, Wi)):
@@ -82,3 +86,32 @@ def test_solve_recovers_a_perturbed_map(rng):
     assert info["iterations"] < 40
     np.testing.assert_allclose(out.t_m, truth[1], atol=1e-9)
     np.testing.assert_allclose(out.R_m, truth[0], atol=1e-9)
+
+
+def test_corners_weighed_by_their_own_covariance_give_a_better_map(rng):
+    """Corners whose noise is long in one direction (a marker seen obliquely: 0.3 px along its sides' normal,
+    0.03 px across, each corner its own direction) weighed by that 2 x 2 covariance instead of one sigma a
+    corner: the marker poses come out closer to the truth, over several noise draws."""
+    P = _problem(rng, F=30, M=5)
+    P.uv = np.zeros_like(P.uv)
+    exact = bundle.corner_residuals(P, jacobians=False)
+    truth = P.t_m.copy()
+    O = len(P.obs_f)
+    angle = rng.uniform(0, np.pi, (O, 4))
+    d = np.stack([np.cos(angle), np.sin(angle)], axis=-1)              # each corner's noisy direction
+    s_long, s_short = 0.3, 0.03
+    cov = (s_long ** 2 * d[..., :, None] * d[..., None, :]
+           + s_short ** 2 * (np.eye(2) - d[..., :, None] * d[..., None, :]))
+    s2 = np.trace(cov, axis1=-2, axis2=-1).mean() / 2                   # the isotropic model's sigma^2
+    inv = np.linalg.inv(cov) * s2
+    shape = np.stack([inv[..., 0, 0], inv[..., 0, 1], inv[..., 1, 1]], axis=-1)
+    errs = {False: [], True: []}
+    for _ in range(4):
+        noise = np.einsum("okij,okj->oki", np.linalg.cholesky(cov), rng.normal(size=(O, 4, 2)))
+        for aniso in (False, True):
+            Q = bundle.Problem(P.obs_f, P.obs_m, exact + noise, P.X, P.R_m, P.t_m, P.R_f, P.t_f, P.K, P.dist,
+                               root=P.root, shape=shape if aniso else None)
+            out, _ = bundle.solve(Q, delta_px=10.0, iterations=50)
+            errs[aniso].append(np.sqrt(np.mean((out.t_m - truth) ** 2)))
+    iso, aniso = np.mean(errs[False]), np.mean(errs[True])
+    assert aniso < 0.6 * iso, (aniso, iso)

@@ -41,7 +41,8 @@ class FrameDetections:
     each refined marker's corner standard deviation (NaN where not refined); reason (n,) why not
     (``corners.REASONS``, 0 where refined); module_px (n,) each marker's smallest module in the image;
     corner_cov (n,8,8) float32 px^2, each marker's joint corner covariance (x0 y0 ... x3 y3; zero where not
-    refined), kept only when the refiner's ``keep_corner_cov`` asks for it (None otherwise)."""
+    refined), kept only when the refiner's ``keep_corner_cov`` asks for it (None otherwise); corner_var (n,4,3)
+    float32 px^2 each corner's own covariance (xx, xy, yy; zero where not refined; None from elsewhere)."""
 
     frame: int
     ids: np.ndarray
@@ -54,15 +55,33 @@ class FrameDetections:
     foreign: int = 0          # markers of the dictionary detected but left out (not in the design)
     predicted: bool = False   # the markers were taken where the frames before predicted them, not detected
     corner_cov: np.ndarray | None = None
+    corner_var: np.ndarray | None = None
 
-    def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(ids, corners (n,4,2), sigma_px (n,)) to map with: the refined markers, and with ``unrefined`` the
-        others too, at the detector's noise; ``opencv``: every marker with OpenCV's corners (the baseline)."""
+    def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                               np.ndarray]:
+        """(ids, corners (n,4,2), sigma_px (n,), shape (n,4,3)) to map with: the refined markers, and with
+        ``unrefined`` the others too, at the detector's noise; ``opencv``: every marker with OpenCV's corners
+        (the baseline). ``shape``: each corner's information matrix (xx, xy, yy) times sigma_px^2, the
+        direction of its noise with its size taken out (the identity where isotropic or not known)."""
+        n = len(self.ids)
         if opencv:
-            return self.ids, self.corners_cv, np.full(len(self.ids), DETECTOR_SIGMA_PX)
-        keep = np.ones(len(self.ids), bool) if unrefined else self.refined
+            return self.ids, self.corners_cv, np.full(n, DETECTOR_SIGMA_PX), isotropic_shape(n)
+        keep = np.ones(n, bool) if unrefined else self.refined
         sigma = np.where(self.refined, self.sigma_px, DETECTOR_SIGMA_PX)
-        return self.ids[keep], self.corners[keep], sigma[keep]
+        return self.ids[keep], self.corners[keep], sigma[keep], self.information_shape()[keep]
+
+    def information_shape(self) -> np.ndarray:
+        """(n,4,3): each refined corner's inverse covariance (xx, xy, yy) times its marker's sigma_px^2, so that
+        1 / sigma_px^2 times it is the corner's information; the identity for unrefined markers."""
+        out = isotropic_shape(len(self.ids))
+        if self.corner_var is None:
+            return out
+        v = self.corner_var.astype(float)
+        det = v[..., 0] * v[..., 2] - v[..., 1] ** 2
+        ok = self.refined[:, None] & (det > 0)
+        s2 = np.where(self.refined, self.sigma_px, 1.0) ** 2
+        inv = np.stack([v[..., 2], -v[..., 1], v[..., 0]], axis=-1) / np.where(ok, det, 1.0)[..., None]
+        return np.where(ok[..., None], inv * s2[:, None, None], out)
 
     @staticmethod
     def of(frame: int, ids, corners, sigma_px: float = 0.05) -> "FrameDetections":
@@ -137,6 +156,16 @@ def _kept_cov(refiner: EdgeRefiner, corner_cov: np.ndarray) -> np.ndarray | None
     return np.nan_to_num(corner_cov).astype(np.float32) if refiner.keep_corner_cov else None
 
 
+def isotropic_shape(n: int) -> np.ndarray:
+    """(n,4,3) the information shape (xx, xy, yy) of corners whose noise is alike in every direction."""
+    return np.tile([1.0, 0.0, 1.0], (n, 4, 1))
+
+
+def _corner_var(blocks: np.ndarray) -> np.ndarray:
+    """(n,4,3) float32 (xx, xy, yy) of the refiner's corner covariance blocks (n,4,2,2)."""
+    return np.stack([blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]], axis=-1).astype(np.float32)
+
+
 def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None):
     corners, ids, _ = det.detectMarkers(gray)
     if ids is None:
@@ -151,7 +180,7 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
     if refiner is not None and len(ids):
         r = refiner.measure(gray, ids, c)
         return FrameDetections(k, ids, r.corners, c, r.ok, r.sigma_px, r.reason, r.module_px, foreign,
-                               corner_cov=_kept_cov(refiner, r.corner_cov))
+                               corner_cov=_kept_cov(refiner, r.corner_cov), corner_var=_corner_var(r.covariance))
     n = len(ids)
     return FrameDetections(k, ids, c.copy(), c, np.zeros(n, bool), np.full(n, np.nan), np.zeros(n, int),
                            np.full(n, np.nan), foreign)
@@ -218,7 +247,8 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
                 if keep.sum() >= need:
                     fd = FrameDetections(k, ids[keep], r.corners[keep], guess[keep], r.ok[keep], r.sigma_px[keep],
                                          r.reason[keep], r.module_px[keep], predicted=True,
-                                         corner_cov=_kept_cov(refiner, r.corner_cov[keep]))
+                                         corner_cov=_kept_cov(refiner, r.corner_cov[keep]),
+                                         corner_var=_corner_var(r.covariance[keep]))
         if fd is None:
             misses += attempt
             fd = detect_one(k, gray, det, refiner, valid_ids)

@@ -11,6 +11,15 @@ small dense solve (6 x markers + intrinsics unknowns) whatever the number of fra
 iteration's normal equations and residuals are compiled (``bundle_kernel``, tested against the numpy
 Jacobians here).
 
+Each corner is weighed by its own 2 x 2 information (``Problem.shape`` times the observation's weight), not
+by one sigma a marker: a marker seen obliquely is precise across its foreshortened direction and poor along
+it (on the webcam orbit, corners of markers with 2.5-3.5 px modules across: 0.03-0.04 px RMS across, 0.10 px
+along, which the refiner's covariance reports: 0.03 and 0.08 px). On the same detections of nine 450-frame
+orbits (six camera profiles, three held-out cameras) and their odd frames, 15 of the 18 maps came closer to the
+truth than with one sigma a marker, 11 % on the geometric mean (the phone's whole orbit 0.0060 -> 0.0082 mm
+the worst loss, held-out seed 35 0.0029 -> 0.0019 mm the best gain; ``mapping.MapperConfig.anisotropic``,
+docs/benchmarks.md).
+
 Pose updates are left-multiplicative: R <- Exp(w) R, t <- t + v, so every state is a valid pose.
 Frames: a marker's pose is ``T_map_marker`` (R_m, t_m), a frame's is ``T_cam_map`` (R_f, t_f).
 """
@@ -33,8 +42,9 @@ INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 class Problem:
     """Observations: obs_f (O,), obs_m (O,) indices; uv (O,4,2) observed corners, px; X (4,3) marker corners
     in the marker frame (m); weight (O,) each observation's relative weight (1/sigma^2, about 1 for a
-    typical refined marker: Huber thresholds apply to residuals scaled by its square root). State: R_m
-    (M,3,3), t_m (M,3), R_f (F,3,3), t_f (F,3), K (3,3), dist (14,)."""
+    typical refined marker: Huber thresholds apply to residuals scaled by its square root); shape (O,4,3)
+    each corner's information matrix (xx, xy, yy) over its weight, the direction of its noise (identity:
+    isotropic). State: R_m (M,3,3), t_m (M,3), R_f (F,3,3), t_f (F,3), K (3,3), dist (14,)."""
 
     obs_f: np.ndarray
     obs_m: np.ndarray
@@ -50,16 +60,26 @@ class Problem:
     refine_intrinsics: bool = False
     active: np.ndarray = field(default=None)   # (O,) bool: observations in use
     weight: np.ndarray = field(default=None)   # (O,) relative weights (None: all 1)
+    shape: np.ndarray = field(default=None)    # (O,4,3) information shapes (None: isotropic)
 
     def __post_init__(self):
         if self.active is None:
             self.active = np.ones(len(self.obs_f), bool)
         if self.weight is None:
             self.weight = np.ones(len(self.obs_f))
+        if self.shape is None:
+            self.shape = np.tile([1.0, 0.0, 1.0], (len(self.obs_f), 4, 1))
 
     def scaled_residuals(self, r: np.ndarray) -> np.ndarray:
-        """(O,4) corner residual norms, each scaled by sqrt(weight): in units of a typical refined corner."""
-        return np.linalg.norm(r, axis=-1) * np.sqrt(self.weight)[:, None]
+        """(O,4) corner residual norms in their information's metric, each scaled by sqrt(weight): in units
+        of a typical refined corner."""
+        return np.sqrt(np.maximum(_quadratic(self.shape, r), 0.0) * self.weight[:, None])
+
+    def whitened(self, w: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """(O,4,2): each corner's information times its residual r, scaled by the corner weights w (O,4)."""
+        s = self.shape
+        return w[..., None] * np.stack([s[..., 0] * r[..., 0] + s[..., 1] * r[..., 1],
+                                        s[..., 1] * r[..., 0] + s[..., 2] * r[..., 1]], axis=-1)
 
 
 def corner_residuals(P: Problem, *, jacobians: bool = True):
@@ -125,7 +145,13 @@ def apply_step(P: Problem, d_frames: np.ndarray, d_markers: np.ndarray, d_intr: 
     return Problem(P.obs_f, P.obs_m, P.uv, P.X,
                    np.einsum("mij,mjk->mik", R_from_r(d_markers[:, :3]), P.R_m), P.t_m + d_markers[:, 3:],
                    np.einsum("fij,fjk->fik", R_from_r(d_frames[:, :3]), P.R_f), P.t_f + d_frames[:, 3:],
-                   K, dist, P.root, P.refine_intrinsics, P.active, P.weight)
+                   K, dist, P.root, P.refine_intrinsics, P.active, P.weight, P.shape)
+
+
+def _quadratic(shape: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(O,4): r^T S r of each corner's residual r (O,4,2) in its shape S (O,4,3: xx, xy, yy)."""
+    x, y = r[..., 0], r[..., 1]
+    return shape[..., 0] * x * x + 2.0 * shape[..., 1] * x * y + shape[..., 2] * y * y
 
 
 def huber_weights(P: Problem, r: np.ndarray, delta: float) -> np.ndarray:
@@ -200,7 +226,7 @@ def _score(J: np.ndarray, wr: np.ndarray) -> np.ndarray:
 def _rows(P: Problem, sl: slice) -> Problem:
     """The observations ``sl`` of ``P`` with its whole state (a view for accumulating in chunks)."""
     return Problem(P.obs_f[sl], P.obs_m[sl], P.uv[sl], P.X, P.R_m, P.t_m, P.R_f, P.t_f, P.K, P.dist, P.root,
-                   P.refine_intrinsics, P.active[sl], P.weight[sl])
+                   P.refine_intrinsics, P.active[sl], P.weight[sl], P.shape[sl])
 
 
 def _add_at(A: np.ndarray, flat: np.ndarray, values: np.ndarray) -> None:
@@ -221,7 +247,8 @@ def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
     Wo = np.empty((O, 6, 6))                                   # each observation's marker-frame block
     Wi = np.zeros((F, nI, 6))                                  # the intrinsics-frame blocks
     a = np.ascontiguousarray(P.active[:, None] * w, float)
-    cost = bundle_kernel.accumulate(*_state(P), a, cols, G, nI, U, bf, V, bg, Wo, Wi)
+    cost = bundle_kernel.accumulate(*_state(P), a, np.ascontiguousarray(P.shape, float), cols, G, nI, U, bf, V,
+                                    bg, Wo, Wi)
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)
     S = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
@@ -241,7 +268,7 @@ def _state(P: Problem) -> tuple:
 
 def weighted_cost(P: Problem, w: np.ndarray) -> float:
     r = corner_residuals(P, jacobians=False)
-    return float(np.sum((P.active.astype(float)[:, None] * w)[..., None] * r * r))
+    return float(np.sum(P.active.astype(float)[:, None] * w * _quadratic(P.shape, r)))
 
 
 def solve(P: Problem, *, delta_px: float = 1.0, iterations: int = 50, tol: float = 1e-9, progress=None):
@@ -313,7 +340,7 @@ def cluster_covariance(P: Problem, w: np.ndarray, clusters: np.ndarray) -> np.nd
         sl = slice(o0, o0 + OBS_CHUNK)
         Q = _rows(P, sl)
         r, _, Jm, Ji = corner_residuals(Q)
-        wr = (Q.active.astype(float)[:, None] * w[sl])[..., None] * r
+        wr = Q.whitened(Q.active.astype(float)[:, None] * w[sl], r)
         np.add.at(bgf, (Q.obs_f[:, None], cols_all[sl]), _score(Jm, wr))
         if nI:
             np.add.at(bgf, (Q.obs_f[:, None], np.arange(G - nI, G)[None, :]), _score(Ji, wr))

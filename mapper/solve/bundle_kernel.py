@@ -75,11 +75,12 @@ def _intrinsics_rows(pc, K, d, Ji):
 
 
 @njit(deps=DEPS)
-def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, cols, G, nI, U, bf, V, bg, Wo, Wi):
+def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, shape, cols, G, nI, U, bf, V, bg, Wo, Wi):
     """The normal equations' blocks of every observation, added in: a (O,4) each corner's weight (zero where
-    not in use); U (F,6,6), bf (F,6) each frame's; V (G,G), bg (G,) the global unknowns'; Wo (O,6,6) each
+    not in use), shape (O,4,3) its information's shape (xx, xy, yy; the corner's information is a times
+    it); U (F,6,6), bf (F,6) each frame's; V (G,G), bg (G,) the global unknowns'; Wo (O,6,6) each
     observation's marker-frame coupling (set, not added); Wi (F,nI,6) the intrinsics-frame coupling. Returns
-    the weighted cost, sum of a r^2."""
+    the weighted cost, sum of a r^T shape r."""
     q, v, pc, uvp, Jp = np.empty(3), np.empty(3), np.empty(3), np.empty(2), np.empty((2, 3))
     Jf, Jm, JpR, Ji = np.empty((2, 6)), np.empty((2, 6)), np.empty((2, 3)), np.empty((2, 9))
     r = np.empty(2)
@@ -93,7 +94,8 @@ def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, cols, G, nI, U,
             if w == 0.0:                   # out of use: nothing to add, so nothing to project
                 continue
             r[0], r[1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp)
-            cost += w * (r[0] * r[0] + r[1] * r[1])
+            l00, l01, l11 = w * shape[o, k, 0], w * shape[o, k, 1], w * shape[o, k, 2]
+            cost += l00 * r[0] * r[0] + 2.0 * l01 * r[0] * r[1] + l11 * r[1] * r[1]
             for row in range(2):
                 # d pc / d w_f = -[v]x, d pc / d w_m = R_f (-[q]x), d pc / d t_m = R_f
                 Jf[row, 0] = Jp[row, 2] * v[1] - Jp[row, 1] * v[2]
@@ -108,8 +110,9 @@ def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, cols, G, nI, U,
                 for c in range(3):
                     Jm[row, 3 + c] = JpR[row, c]
             for i in range(6):
-                fi0, fi1 = w * Jf[0, i], w * Jf[1, i]
-                mi0, mi1 = w * Jm[0, i], w * Jm[1, i]
+                # the information times the Jacobians' column i
+                fi0, fi1 = l00 * Jf[0, i] + l01 * Jf[1, i], l01 * Jf[0, i] + l11 * Jf[1, i]
+                mi0, mi1 = l00 * Jm[0, i] + l01 * Jm[1, i], l01 * Jm[0, i] + l11 * Jm[1, i]
                 bf[f, i] += fi0 * r[0] + fi1 * r[1]
                 for j in range(6):
                     U[f, i, j] += fi0 * Jf[0, j] + fi1 * Jf[1, j]
@@ -122,7 +125,7 @@ def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, cols, G, nI, U,
             if nI:
                 _intrinsics_rows(pc, K, d, Ji)
                 for i in range(nI):
-                    ii0, ii1 = w * Ji[0, i], w * Ji[1, i]
+                    ii0, ii1 = l00 * Ji[0, i] + l01 * Ji[1, i], l01 * Ji[0, i] + l11 * Ji[1, i]
                     gi = G - nI + i
                     bg[gi] += ii0 * r[0] + ii1 * r[1]
                     for j in range(nI):

@@ -17,7 +17,7 @@ from ramdesign.transforms import transform_points
 
 from mapper.camera import Camera
 from mapper.detection.corners import DETECTOR_SIGMA_PX
-from mapper.detection.detect import FrameDetections
+from mapper.detection.detect import FrameDetections, isotropic_shape
 from mapper.solve import bundle, uncertainty
 from mapper.solve.intrinsics import (HELD_OUT_GAIN, MIN_FRAMES, TEST_FRAMES_MOST, IntrinsicsDecision,
                                      held_out_rms_px, split_blocks)
@@ -41,6 +41,7 @@ class MapperConfig:
     covariance: Covariance = "model"     # "model" (inverse Hessian, weighted), "views" or "cluster" (sandwich)
     clusters: int = 20
     view_bin_deg: float = 20.0
+    anisotropic: bool = True             # each refined corner weighed by its own 2 x 2 covariance, not its marker's RMS
 
     def __post_init__(self):
         if self.intrinsics not in get_args(Intrinsics):
@@ -87,12 +88,12 @@ class MapResult:
 
 
 def select_frames(dets: list[FrameDetections], cfg: MapperConfig):
-    """(frame, ids, corners, sigma_px) of the frames with at least two usable markers, near-duplicates (a
-    static camera) skipped."""
+    """(frame, ids, corners, sigma_px, shape) of the frames with at least two usable markers (``FrameDetections.
+    usable``), near-duplicates (a static camera) skipped."""
     kept = []
     last = None
     for d in dets:
-        ids, c, s = d.usable(unrefined=cfg.use_unrefined, opencv=not cfg.use_refined_corners)
+        ids, c, s, shape = d.usable(unrefined=cfg.use_unrefined, opencv=not cfg.use_refined_corners)
         if len(ids) < 2:
             continue
         if last is not None and set(ids.tolist()) == set(last[0].tolist()):
@@ -100,7 +101,7 @@ def select_frames(dets: list[FrameDetections], cfg: MapperConfig):
             move = max(np.max(np.linalg.norm(x - a[int(i)], axis=1)) for i, x in zip(ids, c))
             if move < cfg.dedupe_px:
                 continue
-        kept.append((d.frame, ids, c, s))
+        kept.append((d.frame, ids, c, s, shape if cfg.anisotropic else isotropic_shape(len(ids))))
         last = (ids, c)
     return kept
 
@@ -135,7 +136,7 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         raise UserError("no frame shows two markers: record the target so that at least two markers are seen "
                         "together in many frames")
     views = []
-    for f, ids, c, _ in initial_frames(frames):
+    for f, ids, c, *_ in initial_frames(frames):
         views += ippe_views(camera, f, ids, c, cfg.marker_m)
     marker_ids = sorted({v.marker for v in views})
     root, poses, edges = build_initial_map(views, marker_ids, camera, cfg.marker_m)
@@ -143,11 +144,29 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
     t_init = time.perf_counter()
 
     # each frame's pose from the initial map, once: the intrinsics test's two fits and the map's start there
-    starts = {f: frame_pose(camera, ids, c, poses, cfg.marker_m) for f, ids, c, _ in frames}
-    decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg, starts)
-    t_decide = time.perf_counter()
-    P, used = _problem(frames, camera, poses, marker_ids, root, cfg, decision.refine, starts)
-    P, total_it = _robust_solve(P, cfg, progress)
+    starts = {f: frame_pose(camera, ids, c, poses, cfg.marker_m) for f, ids, c, *_ in frames}
+
+    def solve(refine: bool):
+        t = time.perf_counter()
+        P, used = _problem(frames, camera, poses, marker_ids, root, cfg, refine, starts)
+        P, iterations = _robust_solve(P, cfg, progress)
+        return P, used, iterations, time.perf_counter() - t
+
+    if cfg.intrinsics == "auto" and len(frames) >= MIN_FRAMES:
+        # the map with the camera as calibrated is solved on a second thread while the test decides, and kept
+        # unless the test chooses to refine (the solves share nothing they write, and the kernels release the
+        # GIL, so the result is the same as in series)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(1, thread_name_prefix="bundle") as pool:
+            fixed = pool.submit(solve, False)
+            decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg, starts)
+            t_decide = time.perf_counter()
+            P, used, total_it, t_solve = solve(True) if decision.refine else fixed.result()
+    else:
+        decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg, starts)
+        t_decide = time.perf_counter()
+        P, used, total_it, t_solve = solve(decision.refine)
     r = bundle.corner_residuals(P, jacobians=False)
     norms = np.linalg.norm(r, axis=-1)                                   # px
     obs_rms = np.sqrt(np.mean(norms ** 2, axis=1))
@@ -173,8 +192,9 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
             for b in range(a + 1, len(ms)):
                 cov[(ms[a], ms[b])] = cov.get((ms[a], ms[b]), 0) + 1
     fposes = {f: _T(P.R_f[k], P.t_f[k]) for k, f in enumerate(used)}
-    timings = {"init_s": t_init - t0, "intrinsics_test_s": t_decide - t_init, "bundle_s": t_ba - t_decide,
-               "covariance_s": time.perf_counter() - t_ba}
+    # the test and the kept solve may overlap (above): each is its own duration, "solve_s" the two together
+    timings = {"init_s": t_init - t0, "intrinsics_test_s": t_decide - t_init, "bundle_s": t_solve,
+               "solve_s": t_ba - t_init, "covariance_s": time.perf_counter() - t_ba}
     return MapResult(out_poses, root, cam_out, used, len(dets), int(P.active.sum()), rejected, mrms, mobs,
                      corner_cov, float(np.sqrt(sigma2 / 2.0)), total_it, norms[P.active].ravel(), cov, timings,
                      fposes, decision, mwrms)
@@ -189,12 +209,12 @@ def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 def _problem(frames, camera: Camera, poses: dict[int, np.ndarray], marker_ids: list[int], root: int,
              cfg: MapperConfig, refine_intrinsics: bool,
              starts: dict[int, np.ndarray | None]) -> tuple[bundle.Problem, list[int]]:
-    """The bundle adjustment over ``frames`` (frame, ids, corners, sigma_px) from the initial marker poses,
+    """The bundle adjustment over ``frames`` (frame, ids, corners, sigma_px, shape) from the initial marker poses,
     each frame starting from its pose in ``starts`` (``frame_pose`` from them; None: left out); returns it
     and the frames it holds."""
     m_index = {m: i for i, m in enumerate(marker_ids)}
-    R_f, t_f, obs_f, obs_m, uv, sig, used = [], [], [], [], [], [], []
-    for f, ids, c, s in frames:
+    R_f, t_f, obs_f, obs_m, uv, sig, shape, used = [], [], [], [], [], [], [], []
+    for f, ids, c, s, sh in frames:
         T = starts[f]
         if T is None:
             continue
@@ -202,17 +222,19 @@ def _problem(frames, camera: Camera, poses: dict[int, np.ndarray], marker_ids: l
         used.append(f)
         R_f.append(T[:3, :3])
         t_f.append(T[:3, 3])
-        for mid, cc, ss in zip(ids, c, s):
+        for mid, cc, ss, hh in zip(ids, c, s, sh):
             if int(mid) in m_index:
                 obs_f.append(k)
                 obs_m.append(m_index[int(mid)])
                 uv.append(cc)
                 sig.append(ss)
+                shape.append(hh)
     P = bundle.Problem(np.array(obs_f, int), np.array(obs_m, int), np.array(uv, float).reshape(-1, 4, 2),
                        marker_corners_local(cfg.marker_m), np.array([poses[m][:3, :3] for m in marker_ids]),
                        np.array([poses[m][:3, 3] for m in marker_ids]), np.array(R_f).reshape(-1, 3, 3),
                        np.array(t_f).reshape(-1, 3), camera.K.copy(), camera.dist14.copy(), root=m_index[root],
-                       refine_intrinsics=refine_intrinsics, weight=observation_weights(np.array(sig, float)))
+                       refine_intrinsics=refine_intrinsics, weight=observation_weights(np.array(sig, float)),
+                       shape=np.array(shape, float).reshape(-1, 4, 3))
     return P, used
 
 
@@ -253,7 +275,7 @@ def _decide_intrinsics(frames, camera: Camera, poses, marker_ids, root, cfg: Map
     # the held-out frames are posed by unweighted PnP: only their refined markers, or a detector's corners would
     # set the pose and hide what the camera does
     test = []
-    for f, ids, c, s in (frames[i] for i in test_idx):
+    for f, ids, c, s, _ in (frames[i] for i in test_idx):
         keep = np.isfinite(s) & (np.asarray(s, float) < DETECTOR_SIGMA_PX)
         test.append((f, ids[keep], c[keep], observation_weights(np.asarray(s, float)[keep])))
     scores = {}
