@@ -14,9 +14,9 @@ Jacobians here).
 Each corner is weighed by its own 2 x 2 information (``Problem.shape`` times the observation's weight), not
 by one sigma a marker: a marker seen obliquely is precise across its foreshortened direction and poor along
 it (on the webcam orbit, corners of markers with 2.5-3.5 px modules across: 0.03-0.04 px RMS across, 0.10 px
-along, which the refiner's covariance reports: 0.03 and 0.08 px). On the same detections of nine 450-frame
-orbits (six camera profiles, three held-out cameras) and their odd frames, 15 of the 18 maps came closer to the
-truth than with one sigma a marker, 11 % on the geometric mean (the phone's whole orbit 0.0060 -> 0.0082 mm
+along, which the refiner's covariance reports: 0.03 and 0.08 px). On the same detections of eleven orbits
+(six camera profiles, four held-out cameras, the demo's) and their odd frames, 17 of the 22 maps came closer to
+the truth than with one sigma a marker, 10 % on the geometric mean (the phone's whole orbit 0.0060 -> 0.0082 mm
 the worst loss, held-out seed 35 0.0029 -> 0.0019 mm the best gain; ``mapping.MapperConfig.anisotropic``,
 docs/benchmarks.md).
 
