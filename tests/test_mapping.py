@@ -537,17 +537,19 @@ def test_a_corners_information_shape_is_its_inverse_covariance_over_its_markers_
     """The bundle adjustment's weight for a refined corner, 1 / sigma_px^2 times its shape, is the inverse of
     the refiner's 2 x 2 covariance of that corner; unrefined markers and detections from elsewhere stay
     isotropic."""
+    from mapper.detection.detect import corner_shapes
+
     A = rng.normal(0, 0.05, (2, 4, 2, 2))
     cov = A @ A.transpose(0, 1, 3, 2) + 0.01 ** 2 * np.eye(2)
-    var = np.stack([cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]], axis=-1).astype(np.float32)
     sigma = np.sqrt(np.trace(cov, axis1=-2, axis2=-1).sum(axis=1) / 8)
+    refined = np.array([True, False])
     c = rng.uniform(0, 100, (2, 4, 2))
-    fd = FrameDetections(0, np.array([3, 7]), c, c, np.array([True, False]), np.array([sigma[0], np.nan]),
-                         np.array([0, 1]), np.array([6.0, 2.0]), corner_var=var)
+    fd = FrameDetections(0, np.array([3, 7]), c, c, refined, np.array([sigma[0], np.nan]), np.array([0, 1]),
+                         np.array([6.0, 2.0]), corner_shape=corner_shapes(cov, np.array([sigma[0], np.nan]), refined))
     ids, _, s, shape = fd.usable()
     assert ids.tolist() == [3, 7] and s[1] == pytest.approx(0.3)
     info = shape[0] / s[0] ** 2
     got = np.stack([np.stack([info[:, 0], info[:, 1]], -1), np.stack([info[:, 1], info[:, 2]], -1)], -2)
-    np.testing.assert_allclose(got, np.linalg.inv(cov[0].astype(np.float32).astype(float)), rtol=1e-4)
+    np.testing.assert_allclose(got, np.linalg.inv(cov[0]), rtol=1e-4)
     np.testing.assert_array_equal(shape[1], np.tile([1.0, 0.0, 1.0], (4, 1)))
     assert np.array_equal(FrameDetections.of(0, [1], c[:1]).usable()[3], np.tile([1.0, 0.0, 1.0], (1, 4, 1)))

@@ -41,8 +41,8 @@ class FrameDetections:
     each refined marker's corner standard deviation (NaN where not refined); reason (n,) why not
     (``corners.REASONS``, 0 where refined); module_px (n,) each marker's smallest module in the image;
     corner_cov (n,8,8) float32 px^2, each marker's joint corner covariance (x0 y0 ... x3 y3; zero where not
-    refined), kept only when the refiner's ``keep_corner_cov`` asks for it (None otherwise); corner_var (n,4,3)
-    float32 px^2 each corner's own covariance (xx, xy, yy; zero where not refined; None from elsewhere)."""
+    refined), kept only when the refiner's ``keep_corner_cov`` asks for it (None otherwise); corner_shape (n,4,3)
+    each corner's information shape (``corner_shapes``; None from elsewhere: isotropic)."""
 
     frame: int
     ids: np.ndarray
@@ -55,7 +55,7 @@ class FrameDetections:
     foreign: int = 0          # markers of the dictionary detected but left out (not in the design)
     predicted: bool = False   # the markers were taken where the frames before predicted them, not detected
     corner_cov: np.ndarray | None = None
-    corner_var: np.ndarray | None = None
+    corner_shape: np.ndarray | None = None
 
     def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                                                np.ndarray]:
@@ -68,20 +68,8 @@ class FrameDetections:
             return self.ids, self.corners_cv, np.full(n, DETECTOR_SIGMA_PX), isotropic_shape(n)
         keep = np.ones(n, bool) if unrefined else self.refined
         sigma = np.where(self.refined, self.sigma_px, DETECTOR_SIGMA_PX)
-        return self.ids[keep], self.corners[keep], sigma[keep], self.information_shape()[keep]
-
-    def information_shape(self) -> np.ndarray:
-        """(n,4,3): each refined corner's inverse covariance (xx, xy, yy) times its marker's sigma_px^2, so that
-        1 / sigma_px^2 times it is the corner's information; the identity for unrefined markers."""
-        out = isotropic_shape(len(self.ids))
-        if self.corner_var is None:
-            return out
-        v = self.corner_var.astype(float)
-        det = v[..., 0] * v[..., 2] - v[..., 1] ** 2
-        ok = self.refined[:, None] & (det > 0)
-        s2 = np.where(self.refined, self.sigma_px, 1.0) ** 2
-        inv = np.stack([v[..., 2], -v[..., 1], v[..., 0]], axis=-1) / np.where(ok, det, 1.0)[..., None]
-        return np.where(ok[..., None], inv * s2[:, None, None], out)
+        shape = isotropic_shape(n) if self.corner_shape is None else self.corner_shape
+        return self.ids[keep], self.corners[keep], sigma[keep], shape[keep]
 
     @staticmethod
     def of(frame: int, ids, corners, sigma_px: float = 0.05) -> "FrameDetections":
@@ -161,9 +149,17 @@ def isotropic_shape(n: int) -> np.ndarray:
     return np.tile([1.0, 0.0, 1.0], (n, 4, 1))
 
 
-def _corner_var(blocks: np.ndarray) -> np.ndarray:
-    """(n,4,3) float32 (xx, xy, yy) of the refiner's corner covariance blocks (n,4,2,2)."""
-    return np.stack([blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]], axis=-1).astype(np.float32)
+def corner_shapes(blocks: np.ndarray, sigma_px: np.ndarray, refined: np.ndarray) -> np.ndarray:
+    """(n,4,3): each refined corner's inverse covariance (xx, xy, yy) from the refiner's blocks (n,4,2,2) px^2,
+    times its marker's sigma_px^2 (n,), so that 1 / sigma_px^2 times it is the corner's information; the
+    identity where not ``refined`` (n,). Made on the detection threads, once a detection."""
+    out = isotropic_shape(len(blocks))
+    xx, xy, yy = blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]
+    det = xx * yy - xy ** 2
+    ok = refined[:, None] & (det > 0)
+    s2 = np.where(refined, sigma_px, 1.0) ** 2
+    inv = np.stack([yy, -xy, xx], axis=-1) / np.where(ok, det, 1.0)[..., None]
+    return np.where(ok[..., None], inv * s2[:, None, None], out)
 
 
 def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None):
@@ -180,7 +176,8 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
     if refiner is not None and len(ids):
         r = refiner.measure(gray, ids, c)
         return FrameDetections(k, ids, r.corners, c, r.ok, r.sigma_px, r.reason, r.module_px, foreign,
-                               corner_cov=_kept_cov(refiner, r.corner_cov), corner_var=_corner_var(r.covariance))
+                               corner_cov=_kept_cov(refiner, r.corner_cov),
+                               corner_shape=corner_shapes(r.covariance, r.sigma_px, r.ok))
     n = len(ids)
     return FrameDetections(k, ids, c.copy(), c, np.zeros(n, bool), np.full(n, np.nan), np.zeros(n, int),
                            np.full(n, np.nan), foreign)
@@ -248,7 +245,8 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
                     fd = FrameDetections(k, ids[keep], r.corners[keep], guess[keep], r.ok[keep], r.sigma_px[keep],
                                          r.reason[keep], r.module_px[keep], predicted=True,
                                          corner_cov=_kept_cov(refiner, r.corner_cov[keep]),
-                                         corner_var=_corner_var(r.covariance[keep]))
+                                         corner_shape=corner_shapes(r.covariance[keep], r.sigma_px[keep],
+                                                                    r.ok[keep]))
         if fd is None:
             misses += attempt
             fd = detect_one(k, gray, det, refiner, valid_ids)
