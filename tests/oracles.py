@@ -265,6 +265,7 @@ def normal_equations(P, w, lam):
     """``bundle.normal_equations`` array at a time from ``bundle.corner_residuals``' Jacobians (checked against
     finite differences in test_bundle.py): (S, rhs, Uinv, bf, cost, Wo, Wi), the frames eliminated through a
     dense coupling W (F,G,6)."""
+    from mapper.corner_information import unpack
     from mapper.solve import bundle
 
     F, O = len(P.R_f), len(P.obs_f)
@@ -272,15 +273,15 @@ def normal_equations(P, w, lam):
     ic = np.arange(G - nI, G)
     r, Jf, Jm, Ji = bundle.corner_residuals(P)
     a = P.active.astype(float)[:, None] * w                       # (O,4)
-    s = P.shape
-    L = a[..., None, None] * np.stack([np.stack([s[..., 0], s[..., 1]], -1), np.stack([s[..., 1], s[..., 2]], -1)],
-                                      -2)                          # (O,4,2,2) each corner's information
+    sw = np.sqrt(np.repeat(a, 2, axis=1))
+    L = unpack(P.joint) * sw[:, :, None] * sw[:, None, :]          # (O,8,8) each observation's information
+    r, Jf, Jm, Ji = (None if x is None else x.reshape(O, 8, *x.shape[3:]) for x in (r, Jf, Jm, Ji))
 
-    def gram(A, B):              # per observation, sum over corners of A^T L B
-        return np.einsum("okri,okrs,oksj->oij", A, L, B)
+    def gram(A, B):              # per observation, A^T L B over its eight rows
+        return np.einsum("ori,ors,osj->oij", A, L, B)
 
     def score(J):
-        return np.einsum("okri,okrs,oks->oi", J, L, r)
+        return np.einsum("ori,ors,os->oi", J, L, r)
 
     U, bf = np.zeros((F, 6, 6)), np.zeros((F, 6))
     V, bg = np.zeros((G + 1, G + 1)), np.zeros(G + 1)
@@ -297,7 +298,7 @@ def normal_equations(P, w, lam):
         np.add.at(V, (ic[None, :, None], cols[:, None, :]), Vmi.transpose(0, 2, 1))
         bg[ic] += score(Ji).sum(axis=0)
         np.add.at(Wi, P.obs_f, gram(Ji, Jf))
-    cost = float(np.einsum("okr,okrs,oks->", r, L, r))
+    cost = float(np.einsum("or,ors,os->", r, L, r))
     V, bg = V[:G, :G], bg[:G]
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)

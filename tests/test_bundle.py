@@ -55,20 +55,23 @@ def test_jacobians_match_finite_differences(rng, intr):
 def test_compiled_normal_equations_match_the_numpy_jacobians(rng, intr):
     # the compiled blocks and frame elimination against the same sums from corner_residuals' Jacobians, with
     # the root's observations (no global columns), one observation out of use, uneven corner weights and
-    # anisotropic corner noise (each corner's information a random 2 x 2 shape)
+    # correlated corner noise (each observation's information a random 8 x 8 shape), one corner out of use
     import oracles
+
+    from mapper.corner_information import pack
 
     P = _problem(rng, intr=intr, F=7, M=5)
     P.active[3] = False
     w = rng.uniform(0.5, 2.0, (len(P.obs_f), 4))
-    A = rng.normal(0, 1, (len(P.obs_f), 4, 2, 2))
-    S2 = A @ A.transpose(0, 1, 3, 2) + 0.1 * np.eye(2)
-    P.shape = np.stack([S2[..., 0, 0], S2[..., 0, 1], S2[..., 1, 1]], axis=-1)
+    w[5, 2] = 0.0
+    A = rng.normal(0, 1, (len(P.obs_f), 8, 8))
+    P.joint = pack(A @ A.transpose(0, 2, 1) + 0.1 * np.eye(8))
     ne = bundle.normal_equations(P, w, 1e-3)
     S, rhs, Uinv, bf, cost, Wo, Wi = oracles.normal_equations(P, w, 1e-3)
     for got, want in ((ne.S, S), (ne.rhs, rhs), (ne.Uinv, Uinv), (ne.bf, bf), (ne.Wo, Wo), (ne.Wi, Wi)):
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10 * max(np.abs(want).max(initial=0), 1e-300))
     assert ne.cost == pytest.approx(cost, rel=1e-12)
+    assert bundle.weighted_cost(P, w) == pytest.approx(cost, rel=1e-12)
     np.testing.assert_allclose(bundle.corner_residuals(P, jacobians=False), bundle.corner_residuals(P)[0],
                                rtol=0, atol=1e-9)
 
@@ -115,3 +118,53 @@ def test_corners_weighed_by_their_own_covariance_give_a_better_map(rng):
             errs[aniso].append(np.sqrt(np.mean((out.t_m - truth) ** 2)))
     iso, aniso = np.mean(errs[False]), np.mean(errs[True])
     assert aniso < 0.6 * iso, (aniso, iso)
+
+
+def test_corners_weighed_by_their_joint_covariance_give_a_better_map(rng):
+    """Corners whose errors are shared (a marker's sides fitted as lines: two corners on a side move together;
+    here each observation's eight coordinates moved by four random common errors of 0.3 px and 0.03 px of
+    their own) weighed by their joint 8 x 8 covariance instead of each corner's 2 x 2 block of it: the
+    marker poses come out closer to the truth, over several noise draws."""
+    from mapper.corner_information import corner_shapes, joint_shapes
+
+    P = _problem(rng, F=30, M=5)
+    P.uv = np.zeros_like(P.uv)
+    exact = bundle.corner_residuals(P, jacobians=False)
+    truth = P.t_m.copy()
+    O = len(P.obs_f)
+    B = rng.normal(0, 0.3 / np.sqrt(2), (O, 8, 4))
+    cov8 = B @ B.transpose(0, 2, 1) + 0.03 ** 2 * np.eye(8)
+    blocks = np.stack([cov8[:, 2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(4)], axis=1)
+    sigma = np.sqrt(np.trace(cov8, axis1=-2, axis2=-1) / 8)
+    ok = np.ones(O, bool)
+    shape, joint = corner_shapes(blocks, sigma, ok), joint_shapes(cov8, sigma, ok)
+    w = (np.median(sigma) / sigma) ** 2
+    errs = {False: [], True: []}
+    for _ in range(4):
+        noise = np.einsum("oij,oj->oi", np.linalg.cholesky(cov8), rng.normal(size=(O, 8))).reshape(O, 4, 2)
+        for use_joint in (False, True):
+            Q = bundle.Problem(P.obs_f, P.obs_m, exact + noise, P.X, P.R_m, P.t_m, P.R_f, P.t_f, P.K, P.dist,
+                               root=P.root, weight=w, shape=shape, joint=joint if use_joint else None)
+            out, _ = bundle.solve(Q, delta_px=10.0, iterations=50)
+            errs[use_joint].append(np.sqrt(np.mean((out.t_m - truth) ** 2)))
+    blocks_err, joint_err = np.mean(errs[False]), np.mean(errs[True])
+    assert joint_err < 0.6 * blocks_err, (joint_err, blocks_err)
+
+
+def test_the_maps_covariance_weighs_each_corner_by_its_own_block(rng):
+    """The map is solved with each marker's joint corner information, but its reported covariance takes each
+    corner's own 2 x 2 block (``uncertainty``'s docstring: the joint one leans on the quadrilateral's size,
+    which view-dependent biases move), so it is the same whatever joint shape the solve had."""
+    import dataclasses
+
+    from mapper.corner_information import pack
+    from mapper.solve import uncertainty
+
+    P, _ = bundle.solve(_problem(rng, F=8, M=4), delta_px=10.0)
+    A = rng.normal(0, 1, (len(P.obs_f), 8, 8))
+    joint = dataclasses.replace(P, joint=pack(A @ A.transpose(0, 2, 1) + 0.1 * np.eye(8)))
+    assert not np.allclose(bundle.normal_equations(joint, np.ones((len(P.obs_f), 4)), 0.0).S,
+                           bundle.normal_equations(P, np.ones((len(P.obs_f), 4)), 0.0).S)
+    (cov_j, s2_j), (cov, s2) = uncertainty.global_covariance(joint, "model"), uncertainty.global_covariance(P, "model")
+    np.testing.assert_allclose(cov_j, cov, rtol=1e-12, atol=0)
+    assert s2_j == pytest.approx(s2, rel=1e-12)

@@ -534,22 +534,29 @@ def test_free_memory_is_released_on_glibc():
 
 
 def test_a_corners_information_shape_is_its_inverse_covariance_over_its_markers_sigma(rng):
-    """The bundle adjustment's weight for a refined corner, 1 / sigma_px^2 times its shape, is the inverse of
-    the refiner's 2 x 2 covariance of that corner; unrefined markers and detections from elsewhere stay
-    isotropic."""
-    from mapper.detection.detect import corner_shapes
+    """The bundle adjustment's weights for a refined marker, 1 / sigma_px^2 times its shapes, are the inverses
+    of the refiner's covariances: each corner's 2 x 2 block and the four corners' joint 8 x 8; unrefined
+    markers and detections from elsewhere stay isotropic and independent."""
+    from mapper.corner_information import corner_shapes, joint_shapes, unpack
 
-    A = rng.normal(0, 0.05, (2, 4, 2, 2))
-    cov = A @ A.transpose(0, 1, 3, 2) + 0.01 ** 2 * np.eye(2)
-    sigma = np.sqrt(np.trace(cov, axis1=-2, axis2=-1).sum(axis=1) / 8)
+    A = rng.normal(0, 0.05, (2, 8, 8))
+    cov8 = A @ A.transpose(0, 2, 1) + 0.01 ** 2 * np.eye(8)
+    cov = np.stack([cov8[:, 2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(4)], axis=1)      # (2,4,2,2)
+    sigma = np.sqrt(np.trace(cov8, axis1=-2, axis2=-1) / 8)
     refined = np.array([True, False])
+    sig = np.array([sigma[0], np.nan])
     c = rng.uniform(0, 100, (2, 4, 2))
-    fd = FrameDetections(0, np.array([3, 7]), c, c, refined, np.array([sigma[0], np.nan]), np.array([0, 1]),
-                         np.array([6.0, 2.0]), corner_shape=corner_shapes(cov, np.array([sigma[0], np.nan]), refined))
-    ids, _, s, shape = fd.usable()
+    fd = FrameDetections(0, np.array([3, 7]), c, c, refined, sig, np.array([0, 1]), np.array([6.0, 2.0]),
+                         corner_shape=corner_shapes(cov, sig, refined), corner_joint=joint_shapes(cov8, sig, refined))
+    ids, _, s, shape, joint = fd.usable()
     assert ids.tolist() == [3, 7] and s[1] == pytest.approx(0.3)
     info = shape[0] / s[0] ** 2
     got = np.stack([np.stack([info[:, 0], info[:, 1]], -1), np.stack([info[:, 1], info[:, 2]], -1)], -2)
     np.testing.assert_allclose(got, np.linalg.inv(cov[0]), rtol=1e-4)
+    np.testing.assert_allclose(unpack(joint[0]) / s[0] ** 2, np.linalg.inv(cov8[0]), rtol=1e-4,
+                               atol=1e-4 * np.abs(np.linalg.inv(cov8[0])).max())
     np.testing.assert_array_equal(shape[1], np.tile([1.0, 0.0, 1.0], (4, 1)))
-    assert np.array_equal(FrameDetections.of(0, [1], c[:1]).usable()[3], np.tile([1.0, 0.0, 1.0], (1, 4, 1)))
+    np.testing.assert_array_equal(unpack(joint[1]), np.eye(8))
+    other = FrameDetections.of(0, [1], c[:1]).usable()
+    assert np.array_equal(other[3], np.tile([1.0, 0.0, 1.0], (1, 4, 1))) and np.array_equal(unpack(other[4][0]),
+                                                                                            np.eye(8))

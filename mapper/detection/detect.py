@@ -25,6 +25,7 @@ from ramdesign.dictionaries import MarkerDictionary
 
 from mapper.camera import Camera
 from mapper.camera.rays import undistort_pixels
+from mapper.corner_information import corner_shapes, isotropic_joint, isotropic_shape, joint_of_shapes, joint_shapes
 from mapper.detection import site_blur
 from mapper.detection.codes import cell_samples, codes_match_px, inside_image
 from mapper.detection.corners import (DETECTOR_SIGMA_PX, UNIT_SQUARE, EdgeRefiner, homographies, load_kernels,
@@ -42,7 +43,8 @@ class FrameDetections:
     (``corners.REASONS``, 0 where refined); module_px (n,) each marker's smallest module in the image;
     corner_cov (n,8,8) float32 px^2, each marker's joint corner covariance (x0 y0 ... x3 y3; zero where not
     refined), kept only when the refiner's ``keep_corner_cov`` asks for it (None otherwise); corner_shape (n,4,3)
-    each corner's information shape (``corner_shapes``; None from elsewhere: isotropic)."""
+    and corner_joint (n,36) each corner's and the four corners' joint information shapes (``corner_information``;
+    None from elsewhere: isotropic)."""
 
     frame: int
     ids: np.ndarray
@@ -56,20 +58,23 @@ class FrameDetections:
     predicted: bool = False   # the markers were taken where the frames before predicted them, not detected
     corner_cov: np.ndarray | None = None
     corner_shape: np.ndarray | None = None
+    corner_joint: np.ndarray | None = None
 
-    def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                                               np.ndarray]:
-        """(ids, corners (n,4,2), sigma_px (n,), shape (n,4,3)) to map with: the refined markers, and with
-        ``unrefined`` the others too, at the detector's noise; ``opencv``: every marker with OpenCV's corners
-        (the baseline). ``shape``: each corner's information matrix (xx, xy, yy) times sigma_px^2, the
-        direction of its noise with its size taken out (the identity where isotropic or not known)."""
+    def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, ...]:
+        """(ids, corners (n,4,2), sigma_px (n,), shape (n,4,3), joint (n,36)) to map with: the refined markers,
+        and with ``unrefined`` the others too, at the detector's noise; ``opencv``: every marker with OpenCV's
+        corners (the baseline). ``shape`` and ``joint``: each corner's and the four corners' information times
+        sigma_px^2, the direction of their noise with its size taken out (``corner_information``; the
+        identity where isotropic or not known)."""
         n = len(self.ids)
         if opencv:
-            return self.ids, self.corners_cv, np.full(n, DETECTOR_SIGMA_PX), isotropic_shape(n)
+            return (self.ids, self.corners_cv, np.full(n, DETECTOR_SIGMA_PX), isotropic_shape(n),
+                    isotropic_joint(n))
         keep = np.ones(n, bool) if unrefined else self.refined
         sigma = np.where(self.refined, self.sigma_px, DETECTOR_SIGMA_PX)
         shape = isotropic_shape(n) if self.corner_shape is None else self.corner_shape
-        return self.ids[keep], self.corners[keep], sigma[keep], shape[keep]
+        joint = joint_of_shapes(shape) if self.corner_joint is None else self.corner_joint
+        return self.ids[keep], self.corners[keep], sigma[keep], shape[keep], joint[keep]
 
     @staticmethod
     def of(frame: int, ids, corners, sigma_px: float = 0.05) -> "FrameDetections":
@@ -144,22 +149,11 @@ def _kept_cov(refiner: EdgeRefiner, corner_cov: np.ndarray) -> np.ndarray | None
     return np.nan_to_num(corner_cov).astype(np.float32) if refiner.keep_corner_cov else None
 
 
-def isotropic_shape(n: int) -> np.ndarray:
-    """(n,4,3) the information shape (xx, xy, yy) of corners whose noise is alike in every direction."""
-    return np.tile([1.0, 0.0, 1.0], (n, 4, 1))
-
-
-def corner_shapes(blocks: np.ndarray, sigma_px: np.ndarray, refined: np.ndarray) -> np.ndarray:
-    """(n,4,3): each refined corner's inverse covariance (xx, xy, yy) from the refiner's blocks (n,4,2,2) px^2,
-    times its marker's sigma_px^2 (n,), so that 1 / sigma_px^2 times it is the corner's information; the
-    identity where not ``refined`` (n,). Made on the detection threads, once a detection."""
-    out = isotropic_shape(len(blocks))
-    xx, xy, yy = blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]
-    det = xx * yy - xy ** 2
-    ok = refined[:, None] & (det > 0)
-    s2 = np.where(refined, sigma_px, 1.0) ** 2
-    inv = np.stack([yy, -xy, xx], axis=-1) / np.where(ok, det, 1.0)[..., None]
-    return np.where(ok[..., None], inv * s2[:, None, None], out)
+def _information(r, keep=slice(None)) -> dict:
+    """The information shapes of refinement ``r``'s markers ``keep`` (``corner_information``), made here on the
+    detection threads, once a detection."""
+    return {"corner_shape": corner_shapes(r.covariance[keep], r.sigma_px[keep], r.ok[keep]),
+            "corner_joint": joint_shapes(r.corner_cov[keep], r.sigma_px[keep], r.ok[keep])}
 
 
 def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid_ids: set[int] | None):
@@ -176,8 +170,7 @@ def detect_one(k: int, gray: np.ndarray, det, refiner: EdgeRefiner | None, valid
     if refiner is not None and len(ids):
         r = refiner.measure(gray, ids, c)
         return FrameDetections(k, ids, r.corners, c, r.ok, r.sigma_px, r.reason, r.module_px, foreign,
-                               corner_cov=_kept_cov(refiner, r.corner_cov),
-                               corner_shape=corner_shapes(r.covariance, r.sigma_px, r.ok))
+                               corner_cov=_kept_cov(refiner, r.corner_cov), **_information(r))
     n = len(ids)
     return FrameDetections(k, ids, c.copy(), c, np.zeros(n, bool), np.full(n, np.nan), np.zeros(n, int),
                            np.full(n, np.nan), foreign)
@@ -245,8 +238,7 @@ def detect_segment(items, det, refiner: EdgeRefiner | None, valid_ids: set[int] 
                     fd = FrameDetections(k, ids[keep], r.corners[keep], guess[keep], r.ok[keep], r.sigma_px[keep],
                                          r.reason[keep], r.module_px[keep], predicted=True,
                                          corner_cov=_kept_cov(refiner, r.corner_cov[keep]),
-                                         corner_shape=corner_shapes(r.covariance[keep], r.sigma_px[keep],
-                                                                    r.ok[keep]))
+                                         **_information(r, keep))
         if fd is None:
             misses += attempt
             fd = detect_one(k, gray, det, refiner, valid_ids)

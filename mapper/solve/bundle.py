@@ -11,14 +11,16 @@ small dense solve (6 x markers + intrinsics unknowns) whatever the number of fra
 iteration's normal equations and residuals are compiled (``bundle_kernel``, tested against the numpy
 Jacobians here).
 
-Each corner is weighed by its own 2 x 2 information (``Problem.shape`` times the observation's weight), not
-by one sigma a marker: a marker seen obliquely is precise across its foreshortened direction and poor along
-it (on the webcam orbit, corners of markers with 2.5-3.5 px modules across: 0.03-0.04 px RMS across, 0.10 px
-along, which the refiner's covariance reports: 0.03 and 0.08 px). On the same detections of eleven orbits
-(six camera profiles, four held-out cameras, the demo's) and their odd frames, 17 of the 22 maps came closer to
-the truth than with one sigma a marker, 10 % on the geometric mean (the phone's whole orbit 0.0060 -> 0.0082 mm
-the worst loss, held-out seed 35 0.0029 -> 0.0019 mm the best gain; ``mapping.MapperConfig.anisotropic``,
-docs/benchmarks.md).
+Each marker observation is weighed by its corners' joint 8 x 8 information (``Problem.joint`` times the
+observation's weight, ``corner_information``), not by one sigma a marker nor by four independent corners: a
+marker seen obliquely is precise across its foreshortened direction and poor along it (on the webcam orbit,
+corners of markers with 2.5-3.5 px modules across: 0.03-0.04 px RMS across, 0.10 px along, as the refiner's
+covariance reports: 0.03 and 0.08 px), and two corners on one side share that side's line. Each corner by its
+own 2 x 2 block brought 17 of 22 maps closer to the truth than one sigma a marker (10 % on the geometric
+mean); the joint information 15 of 20 closer again (8 %; the phone's orbit 0.0082 -> 0.0064 mm, held-out
+seed 36 0.0061 -> 0.0047 mm; the worst loss 2 %, random camera 22's 0.0039 -> 0.0040 mm;
+``mapping.MapperConfig.information``, docs/benchmarks.md). A corner's own block (``Problem.shape``) still
+judges its residual alone: the robust weights and the outlier test are per corner.
 
 Pose updates are left-multiplicative: R <- Exp(w) R, t <- t + v, so every state is a valid pose.
 Frames: a marker's pose is ``T_map_marker`` (R_m, t_m), a frame's is ``T_cam_map`` (R_f, t_f).
@@ -32,6 +34,7 @@ import numpy as np
 
 from ramdesign.transforms import R_from_r, skew
 
+from mapper import corner_information
 from mapper.camera.projection import distort, project
 from mapper.solve import robust
 
@@ -44,7 +47,10 @@ class Problem:
     in the marker frame (m); weight (O,) each observation's relative weight (1/sigma^2, about 1 for a
     typical refined marker: Huber thresholds apply to residuals scaled by its square root); shape (O,4,3)
     each corner's information matrix (xx, xy, yy) over its weight, the direction of its noise (identity:
-    isotropic). State: R_m (M,3,3), t_m (M,3), R_f (F,3,3), t_f (F,3), K (3,3), dist (14,)."""
+    isotropic), by which one corner's residual is judged (robust weights, outliers); joint (O,36) the four
+    corners' joint information over its weight, packed (``corner_information``), which the normal equations
+    take (None: the corners independent, by ``shape``). State: R_m (M,3,3), t_m (M,3), R_f (F,3,3), t_f (F,3),
+    K (3,3), dist (14,)."""
 
     obs_f: np.ndarray
     obs_m: np.ndarray
@@ -60,7 +66,8 @@ class Problem:
     refine_intrinsics: bool = False
     active: np.ndarray = field(default=None)   # (O,) bool: observations in use
     weight: np.ndarray = field(default=None)   # (O,) relative weights (None: all 1)
-    shape: np.ndarray = field(default=None)    # (O,4,3) information shapes (None: isotropic)
+    shape: np.ndarray = field(default=None)    # (O,4,3) each corner's information shape (None: isotropic)
+    joint: np.ndarray = field(default=None)    # (O,36) the corners' joint information shape (None: from shape)
 
     def __post_init__(self):
         if self.active is None:
@@ -68,7 +75,9 @@ class Problem:
         if self.weight is None:
             self.weight = np.ones(len(self.obs_f))
         if self.shape is None:
-            self.shape = np.tile([1.0, 0.0, 1.0], (len(self.obs_f), 4, 1))
+            self.shape = corner_information.isotropic_shape(len(self.obs_f))
+        if self.joint is None:
+            self.joint = corner_information.joint_of_shapes(self.shape)
 
     def scaled_residuals(self, r: np.ndarray) -> np.ndarray:
         """(O,4) corner residual norms in their information's metric, each scaled by sqrt(weight): in units
@@ -76,10 +85,11 @@ class Problem:
         return np.sqrt(np.maximum(_quadratic(self.shape, r), 0.0) * self.weight[:, None])
 
     def whitened(self, w: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """(O,4,2): each corner's information times its residual r, scaled by the corner weights w (O,4)."""
-        s = self.shape
-        return w[..., None] * np.stack([s[..., 0] * r[..., 0] + s[..., 1] * r[..., 1],
-                                        s[..., 1] * r[..., 0] + s[..., 2] * r[..., 1]], axis=-1)
+        """(O,4,2): each observation's information times its residuals r (O,4,2), its corners' weights w (O,4)
+        applied as in the normal equations (D^1/2 joint D^1/2, D the weights)."""
+        sw = np.sqrt(np.repeat(np.maximum(w, 0.0), 2, axis=1))                     # (O,8)
+        L = corner_information.unpack(self.joint) * sw[:, :, None] * sw[:, None, :]
+        return np.einsum("oij,oj->oi", L, r.reshape(len(r), 8)).reshape(r.shape)
 
 
 def corner_residuals(P: Problem, *, jacobians: bool = True):
@@ -145,7 +155,7 @@ def apply_step(P: Problem, d_frames: np.ndarray, d_markers: np.ndarray, d_intr: 
     return Problem(P.obs_f, P.obs_m, P.uv, P.X,
                    np.einsum("mij,mjk->mik", R_from_r(d_markers[:, :3]), P.R_m), P.t_m + d_markers[:, 3:],
                    np.einsum("fij,fjk->fik", R_from_r(d_frames[:, :3]), P.R_f), P.t_f + d_frames[:, 3:],
-                   K, dist, P.root, P.refine_intrinsics, P.active, P.weight, P.shape)
+                   K, dist, P.root, P.refine_intrinsics, P.active, P.weight, P.shape, P.joint)
 
 
 def _quadratic(shape: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -226,7 +236,7 @@ def _score(J: np.ndarray, wr: np.ndarray) -> np.ndarray:
 def _rows(P: Problem, sl: slice) -> Problem:
     """The observations ``sl`` of ``P`` with its whole state (a view for accumulating in chunks)."""
     return Problem(P.obs_f[sl], P.obs_m[sl], P.uv[sl], P.X, P.R_m, P.t_m, P.R_f, P.t_f, P.K, P.dist, P.root,
-                   P.refine_intrinsics, P.active[sl], P.weight[sl], P.shape[sl])
+                   P.refine_intrinsics, P.active[sl], P.weight[sl], P.shape[sl], P.joint[sl])
 
 
 def _add_at(A: np.ndarray, flat: np.ndarray, values: np.ndarray) -> None:
@@ -247,8 +257,8 @@ def normal_equations(P: Problem, w: np.ndarray, lam: float) -> Normal:
     Wo = np.empty((O, 6, 6))                                   # each observation's marker-frame block
     Wi = np.zeros((F, nI, 6))                                  # the intrinsics-frame blocks
     a = np.ascontiguousarray(P.active[:, None] * w, float)
-    cost = bundle_kernel.accumulate(*_state(P), a, np.ascontiguousarray(P.shape, float), cols, G, nI, U, bf, V,
-                                    bg, Wo, Wi)
+    cost = bundle_kernel.accumulate(*_state(P), a, np.ascontiguousarray(P.joint, np.float32), cols, G, nI, U, bf,
+                                    V, bg, Wo, Wi)
     Ud = U + lam * np.einsum("fii->fi", U)[:, :, None] * np.eye(6)[None] + 1e-12 * np.eye(6)[None]
     Uinv = np.linalg.inv(Ud)
     S = V + lam * np.diag(np.diag(V)) + 1e-12 * np.eye(G)
@@ -267,8 +277,12 @@ def _state(P: Problem) -> tuple:
 
 
 def weighted_cost(P: Problem, w: np.ndarray) -> float:
+    """The cost the normal equations' (``bundle_kernel.accumulate``) of the residuals at P's state."""
+    from mapper.solve import bundle_kernel
+
     r = corner_residuals(P, jacobians=False)
-    return float(np.sum(P.active.astype(float)[:, None] * w * _quadratic(P.shape, r)))
+    a = np.ascontiguousarray(P.active[:, None] * w, float)
+    return float(bundle_kernel.weighted_cost(r, a, np.ascontiguousarray(P.joint, np.float32)))
 
 
 def solve(P: Problem, *, delta_px: float = 1.0, iterations: int = 50, tol: float = 1e-9, progress=None):

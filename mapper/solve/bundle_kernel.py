@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from mapper import corner_information
 from mapper.camera import undistort_kernel
 from mapper.camera.undistort_kernel import distort_one, project_one
+from mapper.corner_information import JOINT_INDEX
 from mapper.jit import njit
 
-DEPS = (undistort_kernel,)
+DEPS = (undistort_kernel, corner_information)
 
 
 @njit(inline="always", deps=DEPS)
@@ -75,68 +77,141 @@ def _intrinsics_rows(pc, K, d, Ji):
 
 
 @njit(deps=DEPS)
-def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, shape, cols, G, nI, U, bf, V, bg, Wo, Wi):
+def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, joint, cols, G, nI, U, bf, V, bg, Wo, Wi):
     """The normal equations' blocks of every observation, added in: a (O,4) each corner's weight (zero where
-    not in use), shape (O,4,3) its information's shape (xx, xy, yy; the corner's information is a times
-    it); U (F,6,6), bf (F,6) each frame's; V (G,G), bg (G,) the global unknowns'; Wo (O,6,6) each
-    observation's marker-frame coupling (set, not added); Wi (F,nI,6) the intrinsics-frame coupling. Returns
-    the weighted cost, sum of a r^T shape r."""
+    not in use), joint (O,36) the shape of the four corners' joint information (``corner_information``: the
+    observation's information is D^1/2 shape D^1/2, D its corners' weights); U (F,6,6), bf (F,6) each frame's;
+    V (G,G), bg (G,) the global unknowns'; Wo (O,6,6) each observation's marker-frame coupling (set, not
+    added); Wi (F,nI,6) the intrinsics-frame coupling. Returns the weighted cost, sum of r^T L r. An
+    observation's eight residuals and Jacobian rows are made first, then its information times them (the
+    corners' rows are coupled), then the sums."""
     q, v, pc, uvp, Jp = np.empty(3), np.empty(3), np.empty(3), np.empty(2), np.empty((2, 3))
-    Jf, Jm, JpR, Ji = np.empty((2, 6)), np.empty((2, 6)), np.empty((2, 3)), np.empty((2, 9))
-    r = np.empty(2)
+    Jf, Jm, JpR, Ji = np.zeros((8, 6)), np.zeros((8, 6)), np.empty((2, 3)), np.zeros((8, 9))
+    Ji2 = np.empty((2, 9))
+    LJf, LJm, LJi = np.empty((8, 6)), np.empty((8, 6)), np.empty((8, 9))
+    r, Lr, sw, L = np.zeros(8), np.empty(8), np.empty(8), np.empty((8, 8))
     cost = 0.0
     for o in range(obs_f.shape[0]):
         f = obs_f[o]
         Wo[o, :, :] = 0.0
         root = cols[o, 0] == G
+        n_on = 0
         for k in range(4):
             w = a[o, k]
-            if w == 0.0:                   # out of use: nothing to add, so nothing to project
+            sw[2 * k] = sw[2 * k + 1] = np.sqrt(w) if w > 0.0 else 0.0
+            if w == 0.0:                   # out of use: its rows stay zero, nothing to project
+                for row in range(2 * k, 2 * k + 2):
+                    r[row] = 0.0
+                    for c in range(6):
+                        Jf[row, c] = 0.0
+                        Jm[row, c] = 0.0
+                    for c in range(nI):
+                        Ji[row, c] = 0.0
                 continue
-            r[0], r[1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp)
-            l00, l01, l11 = w * shape[o, k, 0], w * shape[o, k, 1], w * shape[o, k, 2]
-            cost += l00 * r[0] * r[0] + 2.0 * l01 * r[0] * r[1] + l11 * r[1] * r[1]
+            n_on += 1
+            r[2 * k], r[2 * k + 1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp)
             for row in range(2):
+                R = 2 * k + row
                 # d pc / d w_f = -[v]x, d pc / d w_m = R_f (-[q]x), d pc / d t_m = R_f
-                Jf[row, 0] = Jp[row, 2] * v[1] - Jp[row, 1] * v[2]
-                Jf[row, 1] = Jp[row, 0] * v[2] - Jp[row, 2] * v[0]
-                Jf[row, 2] = Jp[row, 1] * v[0] - Jp[row, 0] * v[1]
+                Jf[R, 0] = Jp[row, 2] * v[1] - Jp[row, 1] * v[2]
+                Jf[R, 1] = Jp[row, 0] * v[2] - Jp[row, 2] * v[0]
+                Jf[R, 2] = Jp[row, 1] * v[0] - Jp[row, 0] * v[1]
                 for c in range(3):
-                    Jf[row, 3 + c] = Jp[row, c]
+                    Jf[R, 3 + c] = Jp[row, c]
                     JpR[row, c] = Jp[row, 0] * R_f[f, 0, c] + Jp[row, 1] * R_f[f, 1, c] + Jp[row, 2] * R_f[f, 2, c]
-                Jm[row, 0] = JpR[row, 2] * q[1] - JpR[row, 1] * q[2]
-                Jm[row, 1] = JpR[row, 0] * q[2] - JpR[row, 2] * q[0]
-                Jm[row, 2] = JpR[row, 1] * q[0] - JpR[row, 0] * q[1]
+                Jm[R, 0] = JpR[row, 2] * q[1] - JpR[row, 1] * q[2]
+                Jm[R, 1] = JpR[row, 0] * q[2] - JpR[row, 2] * q[0]
+                Jm[R, 2] = JpR[row, 1] * q[0] - JpR[row, 0] * q[1]
                 for c in range(3):
-                    Jm[row, 3 + c] = JpR[row, c]
-            for i in range(6):
-                # the information times the Jacobians' column i
-                fi0, fi1 = l00 * Jf[0, i] + l01 * Jf[1, i], l01 * Jf[0, i] + l11 * Jf[1, i]
-                mi0, mi1 = l00 * Jm[0, i] + l01 * Jm[1, i], l01 * Jm[0, i] + l11 * Jm[1, i]
-                bf[f, i] += fi0 * r[0] + fi1 * r[1]
-                for j in range(6):
-                    U[f, i, j] += fi0 * Jf[0, j] + fi1 * Jf[1, j]
-                    Wo[o, i, j] += mi0 * Jf[0, j] + mi1 * Jf[1, j]
-                if not root:
-                    ci = cols[o, i]
-                    bg[ci] += mi0 * r[0] + mi1 * r[1]
-                    for j in range(6):
-                        V[ci, cols[o, j]] += mi0 * Jm[0, j] + mi1 * Jm[1, j]
+                    Jm[R, 3 + c] = JpR[row, c]
             if nI:
-                _intrinsics_rows(pc, K, d, Ji)
-                for i in range(nI):
-                    ii0, ii1 = l00 * Ji[0, i] + l01 * Ji[1, i], l01 * Ji[0, i] + l11 * Ji[1, i]
-                    gi = G - nI + i
-                    bg[gi] += ii0 * r[0] + ii1 * r[1]
-                    for j in range(nI):
-                        V[gi, G - nI + j] += ii0 * Ji[0, j] + ii1 * Ji[1, j]
-                    for j in range(6):
-                        Wi[f, i, j] += ii0 * Jf[0, j] + ii1 * Jf[1, j]
-                    if not root:
-                        for j in range(6):
-                            s = ii0 * Jm[0, j] + ii1 * Jm[1, j]
-                            V[gi, cols[o, j]] += s
-                            V[cols[o, j], gi] += s
+                _intrinsics_rows(pc, K, d, Ji2)
+                for c in range(nI):
+                    Ji[2 * k, c], Ji[2 * k + 1, c] = Ji2[0, c], Ji2[1, c]
+        if n_on == 0:
+            continue
+        for i in range(8):                 # the observation's information, its corners' weights applied
+            for j in range(i, 8):
+                L[i, j] = L[j, i] = sw[i] * sw[j] * joint[o, JOINT_INDEX[i, j]]
+        for i in range(8):
+            s = 0.0
+            for j in range(8):
+                s += L[i, j] * r[j]
+            Lr[i] = s
+            cost += r[i] * s
+            for c in range(6):
+                sf, sm = 0.0, 0.0
+                for j in range(8):
+                    sf += L[i, j] * Jf[j, c]
+                    sm += L[i, j] * Jm[j, c]
+                LJf[i, c], LJm[i, c] = sf, sm
+            for c in range(nI):
+                si = 0.0
+                for j in range(8):
+                    si += L[i, j] * Ji[j, c]
+                LJi[i, c] = si
+        for i in range(6):
+            sb, sg = 0.0, 0.0
+            for row in range(8):
+                sb += Jf[row, i] * Lr[row]
+                sg += Jm[row, i] * Lr[row]
+            bf[f, i] += sb
+            for j in range(6):
+                su, sw_ = 0.0, 0.0
+                for row in range(8):
+                    su += Jf[row, i] * LJf[row, j]
+                    sw_ += Jm[row, i] * LJf[row, j]
+                U[f, i, j] += su
+                Wo[o, i, j] = sw_
+            if not root:
+                ci = cols[o, i]
+                bg[ci] += sg
+                for j in range(6):
+                    sv = 0.0
+                    for row in range(8):
+                        sv += Jm[row, i] * LJm[row, j]
+                    V[ci, cols[o, j]] += sv
+        for i in range(nI):
+            gi = G - nI + i
+            sb = 0.0
+            for row in range(8):
+                sb += Ji[row, i] * Lr[row]
+            bg[gi] += sb
+            for j in range(nI):
+                sv = 0.0
+                for row in range(8):
+                    sv += Ji[row, i] * LJi[row, j]
+                V[gi, G - nI + j] += sv
+            for j in range(6):
+                sv = 0.0
+                for row in range(8):
+                    sv += Ji[row, i] * LJf[row, j]
+                Wi[f, i, j] += sv
+            if not root:
+                for j in range(6):
+                    sv = 0.0
+                    for row in range(8):
+                        sv += Ji[row, i] * LJm[row, j]
+                    V[gi, cols[o, j]] += sv
+                    V[cols[o, j], gi] += sv
+    return cost
+
+
+@njit(deps=DEPS)
+def weighted_cost(r, a, joint):
+    """sum over observations of r^T L r, r (O,4,2) the residuals, L the information of ``accumulate``."""
+    sw, L = np.empty(8), np.empty((8, 8))
+    cost = 0.0
+    for o in range(r.shape[0]):
+        for k in range(4):
+            sw[2 * k] = sw[2 * k + 1] = np.sqrt(a[o, k]) if a[o, k] > 0.0 else 0.0
+        for i in range(8):
+            if sw[i] == 0.0:
+                continue
+            ri = r[o, i // 2, i % 2]
+            for j in range(8):
+                if sw[j] != 0.0:
+                    cost += ri * sw[i] * sw[j] * joint[o, JOINT_INDEX[i, j]] * r[o, j // 2, j % 2]
     return cost
 
 

@@ -17,7 +17,8 @@ from ramdesign.transforms import transform_points
 
 from mapper.camera import Camera
 from mapper.detection.corners import DETECTOR_SIGMA_PX
-from mapper.detection.detect import FrameDetections, isotropic_shape
+from mapper.corner_information import isotropic_joint, isotropic_shape, joint_of_shapes
+from mapper.detection.detect import FrameDetections
 from mapper.solve import bundle, uncertainty
 from mapper.solve.intrinsics import (HELD_OUT_GAIN, MIN_FRAMES, TEST_FRAMES_MOST, IntrinsicsDecision,
                                      held_out_rms_px, split_blocks)
@@ -25,6 +26,7 @@ from mapper.solve.pose_graph import build_initial_map, frame_pose, ippe_views
 
 
 Covariance = Literal["views", "cluster", "model"]
+Information = Literal["joint", "corners", "isotropic"]
 Intrinsics = Literal["auto", "fixed", "refine"]
 
 
@@ -41,11 +43,15 @@ class MapperConfig:
     covariance: Covariance = "model"     # "model" (inverse Hessian, weighted), "views" or "cluster" (sandwich)
     clusters: int = 20
     view_bin_deg: float = 20.0
-    anisotropic: bool = True             # each refined corner weighed by its own 2 x 2 covariance, not its marker's RMS
+    information: Information = "joint"   # a refined marker's corners weighed by their joint 8 x 8 covariance
+                                         # ("corners": each by its own 2 x 2; "isotropic": its marker's RMS)
 
     def __post_init__(self):
         if self.intrinsics not in get_args(Intrinsics):
             raise ValueError(f"intrinsics must be one of {', '.join(get_args(Intrinsics))}, got {self.intrinsics!r}")
+        if self.information not in get_args(Information):
+            raise ValueError(f"information must be one of {', '.join(get_args(Information))}, "
+                             f"got {self.information!r}")
         if self.covariance not in get_args(Covariance):
             raise ValueError(f"covariance must be one of {', '.join(get_args(Covariance))}, got {self.covariance!r}")
         if not (self.marker_m > 0):
@@ -88,12 +94,13 @@ class MapResult:
 
 
 def select_frames(dets: list[FrameDetections], cfg: MapperConfig):
-    """(frame, ids, corners, sigma_px, shape) of the frames with at least two usable markers (``FrameDetections.
-    usable``), near-duplicates (a static camera) skipped."""
+    """(frame, ids, corners, sigma_px, shape, joint) of the frames with at least two usable markers
+    (``FrameDetections.usable``; the shapes as ``cfg.information`` asks), near-duplicates (a static camera)
+    skipped."""
     kept = []
     last = None
     for d in dets:
-        ids, c, s, shape = d.usable(unrefined=cfg.use_unrefined, opencv=not cfg.use_refined_corners)
+        ids, c, s, shape, joint = d.usable(unrefined=cfg.use_unrefined, opencv=not cfg.use_refined_corners)
         if len(ids) < 2:
             continue
         if last is not None and set(ids.tolist()) == set(last[0].tolist()):
@@ -101,7 +108,11 @@ def select_frames(dets: list[FrameDetections], cfg: MapperConfig):
             move = max(np.max(np.linalg.norm(x - a[int(i)], axis=1)) for i, x in zip(ids, c))
             if move < cfg.dedupe_px:
                 continue
-        kept.append((d.frame, ids, c, s, shape if cfg.anisotropic else isotropic_shape(len(ids))))
+        if cfg.information == "isotropic":
+            shape, joint = isotropic_shape(len(ids)), isotropic_joint(len(ids))
+        elif cfg.information == "corners":
+            joint = joint_of_shapes(shape)
+        kept.append((d.frame, ids, c, s, shape, joint))
         last = (ids, c)
     return kept
 
@@ -152,21 +163,17 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
         P, iterations = _robust_solve(P, cfg, progress)
         return P, used, iterations, time.perf_counter() - t
 
-    if cfg.intrinsics == "auto" and len(frames) >= MIN_FRAMES:
-        # the map with the camera as calibrated is solved on a second thread while the test decides, and kept
-        # unless the test chooses to refine (the solves share nothing they write, and the kernels release the
-        # GIL, so the result is the same as in series)
-        from concurrent.futures import ThreadPoolExecutor
+    # when the held-out test decides, the map with the camera as calibrated is solved on a second thread
+    # meanwhile and kept unless the test chooses to refine (the solves share nothing they write, and the
+    # kernels release the GIL, so the result is the same as in series)
+    from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(1, thread_name_prefix="bundle") as pool:
-            fixed = pool.submit(solve, False)
-            decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg, starts)
-            t_decide = time.perf_counter()
-            P, used, total_it, t_solve = solve(True) if decision.refine else fixed.result()
-    else:
+    with ThreadPoolExecutor(1, thread_name_prefix="bundle") as pool:
+        fixed = pool.submit(solve, False) if cfg.intrinsics == "auto" and len(frames) >= MIN_FRAMES else None
         decision = _decide_intrinsics(frames, camera, poses, marker_ids, root, cfg, starts)
         t_decide = time.perf_counter()
-        P, used, total_it, t_solve = solve(decision.refine)
+        P, used, total_it, t_solve = (fixed.result() if fixed is not None and not decision.refine
+                                      else solve(decision.refine))
     r = bundle.corner_residuals(P, jacobians=False)
     norms = np.linalg.norm(r, axis=-1)                                   # px
     obs_rms = np.sqrt(np.mean(norms ** 2, axis=1))
@@ -209,12 +216,12 @@ def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 def _problem(frames, camera: Camera, poses: dict[int, np.ndarray], marker_ids: list[int], root: int,
              cfg: MapperConfig, refine_intrinsics: bool,
              starts: dict[int, np.ndarray | None]) -> tuple[bundle.Problem, list[int]]:
-    """The bundle adjustment over ``frames`` (frame, ids, corners, sigma_px, shape) from the initial marker poses,
+    """The bundle adjustment over ``frames`` (``select_frames``') from the initial marker poses,
     each frame starting from its pose in ``starts`` (``frame_pose`` from them; None: left out); returns it
     and the frames it holds."""
     m_index = {m: i for i, m in enumerate(marker_ids)}
-    R_f, t_f, obs_f, obs_m, uv, sig, shape, used = [], [], [], [], [], [], [], []
-    for f, ids, c, s, sh in frames:
+    R_f, t_f, obs_f, obs_m, uv, sig, shape, joint, used = [], [], [], [], [], [], [], [], []
+    for f, ids, c, s, sh, jo in frames:
         T = starts[f]
         if T is None:
             continue
@@ -222,19 +229,21 @@ def _problem(frames, camera: Camera, poses: dict[int, np.ndarray], marker_ids: l
         used.append(f)
         R_f.append(T[:3, :3])
         t_f.append(T[:3, 3])
-        for mid, cc, ss, hh in zip(ids, c, s, sh):
+        for mid, cc, ss, hh, jj in zip(ids, c, s, sh, jo):
             if int(mid) in m_index:
                 obs_f.append(k)
                 obs_m.append(m_index[int(mid)])
                 uv.append(cc)
                 sig.append(ss)
                 shape.append(hh)
+                joint.append(jj)
     P = bundle.Problem(np.array(obs_f, int), np.array(obs_m, int), np.array(uv, float).reshape(-1, 4, 2),
                        marker_corners_local(cfg.marker_m), np.array([poses[m][:3, :3] for m in marker_ids]),
                        np.array([poses[m][:3, 3] for m in marker_ids]), np.array(R_f).reshape(-1, 3, 3),
                        np.array(t_f).reshape(-1, 3), camera.K.copy(), camera.dist14.copy(), root=m_index[root],
                        refine_intrinsics=refine_intrinsics, weight=observation_weights(np.array(sig, float)),
-                       shape=np.array(shape, float).reshape(-1, 4, 3))
+                       shape=np.array(shape, float).reshape(-1, 4, 3),
+                       joint=np.array(joint, np.float32).reshape(-1, 36))
     return P, used
 
 
@@ -275,7 +284,7 @@ def _decide_intrinsics(frames, camera: Camera, poses, marker_ids, root, cfg: Map
     # the held-out frames are posed by unweighted PnP: only their refined markers, or a detector's corners would
     # set the pose and hide what the camera does
     test = []
-    for f, ids, c, s, _ in (frames[i] for i in test_idx):
+    for f, ids, c, s, *_ in (frames[i] for i in test_idx):
         keep = np.isfinite(s) & (np.asarray(s, float) < DETECTOR_SIGMA_PX)
         test.append((f, ids[keep], c[keep], observation_weights(np.asarray(s, float)[keep])))
     scores = {}

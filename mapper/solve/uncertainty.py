@@ -6,9 +6,22 @@ simulated orbits (median squared Mahalanobis distance of the true corner errors 
 2.37; all within 2 sigma). Two alternatives stay for comparison: ``cluster`` (the sandwich over contiguous
 stretches of the video: too narrow here, 50-85 %) and ``views`` (observations of a marker from the same
 direction counted as one look: five times too wide since the corners lost their view-dependent bias).
+
+The map is solved with each marker's corners weighed by their joint 8 x 8 information (``corner_information``),
+but its covariance is the inverse of the normal equations with each corner weighed by its own 2 x 2 block
+(``Problem.shape``), as if the four corners were independent. Why: the joint information says a marker's
+quadrilateral (its size above all) is known to thousandths of a pixel, because one homography fits all its
+edges, while the size carries view-dependent biases (50-500 ppm of perimeter on the held-out cameras,
+docs/benchmarks.md) that no frame's noise shows; the corners' own blocks do not lean on that. Measured on ten
+orbits (six camera profiles, four held-out cameras): the joint solve's maps 8 % closer to the truth on the
+geometric mean, and their corners within the reported 2 sigma 97.3 % pooled on the six profiles and 92.8 % on
+the held-out four with this covariance, against 94.2 % and 87.0 % with the joint's own (the median squared
+Mahalanobis distance 2.3-3.2 there against chi2's 2.37: too narrow throughout).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -19,7 +32,9 @@ from mapper.solve import bundle
 
 
 def global_covariance(P: bundle.Problem, mode: str, *, clusters: int = 20, view_bin_deg: float = 20.0):
-    """(cov (G,G) of the global unknowns, the residual variance sigma^2 in weighted px^2) after the solve."""
+    """(cov (G,G) of the global unknowns, the residual variance sigma^2 in weighted px^2) after the solve, the
+    corners weighed by their own 2 x 2 information (the module docstring says why)."""
+    P = dataclasses.replace(P, joint=None)          # the joint shape made again from the corners' own
     w = np.repeat(P.weight[:, None], 4, axis=1)     # outliers are gone: no Huber weights (they would hide some)
     cov_g, sigma2 = bundle.marker_covariance(P, w)
     if mode == "cluster":
