@@ -10,7 +10,7 @@ are correlated; weighing them as four independent corners counts a side's error 
 differs from the four 2 x 2 blocks by 0.5-1.6x in its extreme eigenvalues on the webcam orbit). On the same
 detections of ten orbits (six camera profiles, four held-out cameras) and their odd frames the joint shape
 brought 15 of 20 maps closer to the truth than the 2 x 2 blocks, 8 % on the geometric mean, the worst 1.9 %
-further (docs/benchmarks.md). The 2 x 2 shapes (the inverse of each corner's own covariance block, its
+further, and 3 of 4 on two held-out cameras rendered after that choice (docs/benchmarks.md). The 2 x 2 shapes (the inverse of each corner's own covariance block, its
 marginal) judge one corner's residual: the robust weights and the outlier test are per corner.
 
 Layouts: ``shape`` (n,4,3) xx, xy, yy of each corner's information shape; ``joint`` (n,36) float32 the upper
