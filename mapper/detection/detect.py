@@ -65,15 +65,18 @@ class FrameDetections:
         and with ``unrefined`` the others too, at the detector's noise; ``opencv``: every marker with OpenCV's
         corners (the baseline). ``shape`` and ``joint``: each corner's and the four corners' information times
         sigma_px^2, the direction of their noise with its size taken out (``corner_information``; the
-        identity where isotropic or not known)."""
+        identity where isotropic or not known). The arrays may be the detection's own: read them, do not
+        write."""
         n = len(self.ids)
         if opencv:
             return (self.ids, self.corners_cv, np.full(n, DETECTOR_SIGMA_PX), isotropic_shape(n),
                     isotropic_joint(n))
-        keep = np.ones(n, bool) if unrefined else self.refined
         sigma = np.where(self.refined, self.sigma_px, DETECTOR_SIGMA_PX)
         shape = isotropic_shape(n) if self.corner_shape is None else self.corner_shape
         joint = joint_of_shapes(shape) if self.corner_joint is None else self.corner_joint
+        if unrefined or self.refined.all():       # the detection's own arrays, not copies: a mapping video's
+            return self.ids, self.corners, sigma, shape, joint      # frames hold them all (20 MiB at 10000 frames)
+        keep = self.refined
         return self.ids[keep], self.corners[keep], sigma[keep], shape[keep], joint[keep]
 
     @staticmethod
