@@ -10,8 +10,9 @@ are correlated; weighing them as four independent corners counts a side's error 
 differs from the four 2 x 2 blocks by 0.5-1.6x in its extreme eigenvalues on the webcam orbit). On the same
 detections of ten orbits (six camera profiles, four held-out cameras) and their odd frames the joint shape
 brought 15 of 20 maps closer to the truth than the 2 x 2 blocks, 8 % on the geometric mean, the worst 1.9 %
-further, and 3 of 4 on two held-out cameras rendered after that choice (docs/benchmarks.md). The 2 x 2 shapes (the inverse of each corner's own covariance block, its
-marginal) judge one corner's residual: the robust weights and the outlier test are per corner.
+further, and 3 of 4 on two held-out cameras rendered after that choice (docs/benchmarks.md). The 2 x 2
+shapes (the inverse of each corner's own covariance block, its marginal) judge one corner's residual: the
+robust weights and the outlier test are per corner.
 
 Layouts: ``shape`` (n,4,3) xx, xy, yy of each corner's information shape; ``joint`` (n,36) float32 the upper
 triangle, row by row, of the 8 x 8 shape over x0 y0 x1 y1 x2 y2 x3 y3 (JOINT_INDEX maps (i, j) to it).
@@ -21,14 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-JOINT_SIZE = 36
+_UPPER = np.triu_indices(8)                  # the packed layout: the upper triangle, row by row
+JOINT_SIZE = len(_UPPER[0])
 JOINT_INDEX = np.zeros((8, 8), np.int64)      # (i, j) -> position in the packed upper triangle
-_k = 0
-for _i in range(8):
-    for _j in range(_i, 8):
-        JOINT_INDEX[_i, _j] = JOINT_INDEX[_j, _i] = _k
-        _k += 1
-_UPPER = np.triu_indices(8)
+JOINT_INDEX[_UPPER] = JOINT_INDEX.T[_UPPER] = np.arange(JOINT_SIZE)
 _IDENTITY = np.eye(8)[_UPPER].astype(np.float32)
 
 

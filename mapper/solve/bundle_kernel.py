@@ -76,6 +76,22 @@ def _intrinsics_rows(pc, K, d, Ji):
     Ji[1, 7] = fy * 2.0 * x * y
 
 
+@njit(inline="always", deps=DEPS)
+def _information(o, a, joint, sw, L):
+    """Observation o's information L (8,8) <- D^1/2 joint[o] D^1/2, D its corners' weights a[o] (each for x and
+    y; ``corner_information``'s packed shape), sw (8,) <- their square roots; returns the corners in use."""
+    n_on = 0
+    for k in range(4):
+        w = a[o, k]
+        sw[2 * k] = sw[2 * k + 1] = np.sqrt(w) if w > 0.0 else 0.0
+        if w > 0.0:
+            n_on += 1
+    for i in range(8):
+        for j in range(i, 8):
+            L[i, j] = L[j, i] = sw[i] * sw[j] * joint[o, JOINT_INDEX[i, j]]
+    return n_on
+
+
 @njit(deps=DEPS)
 def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, joint, cols, G, nI, U, bf, V, bg, Wo, Wi):
     """The normal equations' blocks of every observation, added in: a (O,4) each corner's weight (zero where
@@ -95,11 +111,10 @@ def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, joint, cols, G,
         f = obs_f[o]
         Wo[o, :, :] = 0.0
         root = cols[o, 0] == G
-        n_on = 0
+        if _information(o, a, joint, sw, L) == 0:
+            continue
         for k in range(4):
-            w = a[o, k]
-            sw[2 * k] = sw[2 * k + 1] = np.sqrt(w) if w > 0.0 else 0.0
-            if w == 0.0:                   # out of use: its rows stay zero, nothing to project
+            if a[o, k] == 0.0:             # out of use: its rows stay zero, nothing to project
                 for row in range(2 * k, 2 * k + 2):
                     r[row] = 0.0
                     for c in range(6):
@@ -108,7 +123,6 @@ def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, joint, cols, G,
                     for c in range(nI):
                         Ji[row, c] = 0.0
                 continue
-            n_on += 1
             r[2 * k], r[2 * k + 1] = _corner(o, k, obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, q, v, pc, uvp, Jp)
             for row in range(2):
                 R = 2 * k + row
@@ -128,11 +142,6 @@ def accumulate(obs_f, obs_m, uv, X, R_m, t_m, R_f, t_f, K, d, a, joint, cols, G,
                 _intrinsics_rows(pc, K, d, Ji2)
                 for c in range(nI):
                     Ji[2 * k, c], Ji[2 * k + 1, c] = Ji2[0, c], Ji2[1, c]
-        if n_on == 0:
-            continue
-        for i in range(8):                 # the observation's information, its corners' weights applied
-            for j in range(i, 8):
-                L[i, j] = L[j, i] = sw[i] * sw[j] * joint[o, JOINT_INDEX[i, j]]
         for i in range(8):
             s = 0.0
             for j in range(8):
@@ -203,15 +212,15 @@ def weighted_cost(r, a, joint):
     sw, L = np.empty(8), np.empty((8, 8))
     cost = 0.0
     for o in range(r.shape[0]):
-        for k in range(4):
-            sw[2 * k] = sw[2 * k + 1] = np.sqrt(a[o, k]) if a[o, k] > 0.0 else 0.0
+        if _information(o, a, joint, sw, L) == 0:
+            continue
         for i in range(8):
-            if sw[i] == 0.0:
+            if sw[i] == 0.0:               # a corner out of use: its residual may not even be finite
                 continue
             ri = r[o, i // 2, i % 2]
             for j in range(8):
                 if sw[j] != 0.0:
-                    cost += ri * sw[i] * sw[j] * joint[o, JOINT_INDEX[i, j]] * r[o, j // 2, j % 2]
+                    cost += ri * L[i, j] * r[o, j // 2, j % 2]
     return cost
 
 

@@ -16,8 +16,8 @@ from ramdesign.markermap import MarkerMap
 from ramdesign.transforms import transform_points
 
 from mapper.camera import Camera
+from mapper.corner_information import JOINT_SIZE, isotropic_joint, isotropic_shape, joint_of_shapes
 from mapper.detection.corners import DETECTOR_SIGMA_PX
-from mapper.corner_information import isotropic_joint, isotropic_shape, joint_of_shapes
 from mapper.detection.detect import FrameDetections
 from mapper.solve import bundle, uncertainty
 from mapper.solve.intrinsics import (HELD_OUT_GAIN, MIN_FRAMES, TEST_FRAMES_MOST, IntrinsicsDecision,
@@ -243,7 +243,7 @@ def _problem(frames, camera: Camera, poses: dict[int, np.ndarray], marker_ids: l
                        np.array(t_f).reshape(-1, 3), camera.K.copy(), camera.dist14.copy(), root=m_index[root],
                        refine_intrinsics=refine_intrinsics, weight=observation_weights(np.array(sig, float)),
                        shape=np.array(shape, float).reshape(-1, 4, 3),
-                       joint=np.array(joint, np.float32).reshape(-1, 36))
+                       joint=np.array(joint, np.float32).reshape(-1, JOINT_SIZE))
     return P, used
 
 
