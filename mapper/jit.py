@@ -48,6 +48,35 @@ def njit(fn=None, *, deps: tuple[ModuleType, ...] = (), **options):
     return wrap if fn is None else wrap(fn)
 
 
+def without_blas_probe() -> None:
+    """Import numba's array-math lowering with its BLAS probe answered "none", once, before the first kernel
+    loads (``corners.load_kernels`` calls it on its thread).
+
+    Why: numba imports ``numba.np.arraymath`` when it sets up its compiler, on a process's first kernel, and
+    that module probes for BLAS by importing ``scipy.linalg`` (0.17-0.19 s, most of it scipy's array-API
+    layer reading every attribute of numpy), which every ``ram map`` and ``ram estimate`` waited for before
+    its first frame's refinement. No kernel here calls BLAS (``small_linalg`` says why), and the probe only
+    decides whether ``np.dot`` of two vectors in a kernel lowers to BLAS or to a loop, so the answer changes
+    no kernel of this project; numba's linear algebra still finds scipy's BLAS when a kernel asks for it."""
+    import sys
+
+    if "numba.np.arraymath" in sys.modules:
+        return
+    from numba.np import linalg
+
+    probe = linalg.ensure_blas
+
+    def absent():
+        raise ImportError("BLAS probe skipped (mapper.jit.without_blas_probe)")
+
+    linalg.ensure_blas = absent
+    try:
+        from numba.np import arraymath
+    finally:
+        linalg.ensure_blas = probe
+    arraymath.ensure_blas = probe
+
+
 def cold_kernels() -> bool:
     """Whether some kernel imported so far has nothing cached yet, so that its first call compiles (40-60 s
     for all of them on a fresh machine; ``python -m mapper.warm`` does it once). A cache folder holds the

@@ -9,9 +9,21 @@ from __future__ import annotations
 import sys
 
 
+class Silent:
+    """The stand-in where no bar is shown: takes a bar's calls and draws nothing (tqdm is not imported for
+    it, 37 ms of a scripted ``ram estimate``'s 1.3 s)."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def bar(*, total: int | None, desc: str, unit: str = "frame", enabled: bool = True):
-    """A tqdm bar on stderr when ``enabled`` and stderr is a terminal, else a silent stand-in."""
+    """A tqdm bar on stderr when ``enabled`` and stderr is a terminal, else a ``Silent`` stand-in."""
+    if not (enabled and sys.stderr.isatty()):
+        return Silent()
     from tqdm import tqdm
 
-    show = enabled and sys.stderr.isatty()
-    return tqdm(total=total, desc=desc, unit=unit, disable=not show, file=sys.stderr, dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True)

@@ -269,6 +269,32 @@ def test_warm_up_lists_every_kernel_module_and_cold_caches_are_seen(tmp_path, mo
     assert jit.cold_kernels()
 
 
+def test_loading_the_kernels_skips_numbas_blas_probe_and_keeps_its_linear_algebra():
+    """``corners.load_kernels`` sets numba up without importing scipy's linear algebra (0.2 s of every
+    command's start, ``jit.without_blas_probe``), nor does mapping need scipy, while a kernel that does call
+    BLAS still compiles and runs. In a fresh interpreter: what a command's process has imported is the point."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+import numpy as np
+from mapper.camera import thesis_webcam
+from mapper.detection import corners
+from ramdesign.dictionaries import resolve_dictionary
+from mapper.solve import mapping, pose_graph
+corners.load_kernels(thesis_webcam(), resolve_dictionary("ARUCO_MIP_36h12")).join(timeout=120)
+import numba.np.arraymath
+print(sorted(m for m in sys.modules if m.startswith(("scipy.linalg", "scipy.sparse"))), numba.np.arraymath._HAVE_BLAS)
+from numba import njit
+a = np.arange(6.0).reshape(2, 3)
+print(np.allclose(njit(lambda x, y: np.dot(x, y))(a, a.T), a @ a.T))
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split("\n")[:2] == ["[] False", "True"], res.stdout
+
+
 def test_small_linear_algebra_matches_numpy(rng):
     from mapper import small_linalg as L
 

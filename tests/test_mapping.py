@@ -507,6 +507,28 @@ def test_the_initial_map_of_a_long_video_keeps_every_marker_pair(rng):
     assert initial_frames(frames[:400], most=500) == frames[:400]
 
 
+def test_the_spanning_forest_is_scipys(rng):
+    """``pose_graph.spanning_forest`` (written to keep scipy's import out of ``ram map``) against scipy's
+    minimum spanning tree and connected components, on random graphs, some of them in pieces."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+
+    from mapper.solve.pose_graph import spanning_forest
+
+    for _ in range(300):
+        n = int(rng.integers(2, 30))
+        pairs = {tuple(sorted(rng.choice(n, 2, replace=False).tolist())) for _ in range(int(rng.integers(1, 2 * n)))}
+        edges = [(float(rng.random()), a, b) for a, b in sorted(pairs)]
+        tree, labels = spanning_forest(n, edges)
+        G = csr_matrix(([c for c, _, _ in edges], ([a for _, a, _ in edges], [b for _, _, b in edges])), shape=(n, n))
+        T = minimum_spanning_tree(G).tocoo()
+        assert tree == sorted(zip(T.row.tolist(), T.col.tolist()))
+        ncomp, lab = connected_components(G, directed=False)
+        assert len(set(labels)) == ncomp
+        assert all((labels[i] == labels[j]) == (lab[i] == lab[j]) for i in range(n) for j in range(n))
+        assert all(labels[i] == min(k for k in range(n) if labels[k] == labels[i]) for i in range(n))
+
+
 def test_observation_weights_of_no_observations():
     """A held-out frame whose markers are all unrefined (OpenCV's corners alone, as the baselines map) has
     no weights to give, and no warning to print."""

@@ -41,6 +41,7 @@ import numpy as np
 from ramdesign.dictionaries import MarkerDictionary
 from ramdesign.marker_image import marker_cells
 
+from mapper import jit
 from mapper.camera import Camera
 from mapper.camera.rays import LazyRays, RayMap
 from mapper.detection import edge_groups, edgefit_kernel, marker_kernel, refine_kernel
@@ -307,8 +308,8 @@ def load_kernels(camera: Camera, dictionary: MarkerDictionary):
     """Load the refinement's compiled kernels from numba's cache on a thread of their own, and return it.
 
     Why: the first call of a compiled kernel in a process loads it, and numba sets up its compiler with it
-    (0.42-0.5 s on this machine, 0.2 s of it importing scipy's BLAS bindings), which ``ram map`` otherwise
-    waits for with one core idle. Started before the video is opened, it runs while the main thread reads
+    (0.42-0.5 s on this machine, 0.2 s of it numba's BLAS probe importing scipy, now skipped:
+    ``jit.without_blas_probe``), which ``ram map`` otherwise waits for with one core idle. Started before the video is opened, it runs while the main thread reads
     the first frames and OpenCV detects their markers (which release the GIL). It refines one marker of
     ``dictionary`` on a blank image of a 96 x 96 copy of ``camera`` (the same argument types as every real
     call, so the very machine code the run will use is loaded); any error is left for the real call."""
@@ -316,6 +317,7 @@ def load_kernels(camera: Camera, dictionary: MarkerDictionary):
 
     def work():
         try:
+            jit.without_blas_probe()
             K = camera.K.copy()
             K[0, 2] = K[1, 2] = 48.0
             small = Camera(96, 96, K, camera.dist)

@@ -54,9 +54,6 @@ def ippe_views(camera: Camera, frame: int, ids: np.ndarray, corners: np.ndarray,
 def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Camera, marker_m: float,
                       *, root: int | None = None):
     """Marker poses T_root_marker from the quiver. Returns (root id, {id: (4,4)}, edges used)."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
-
     idx = {m: i for i, m in enumerate(marker_ids)}
     by_frame: dict[int, list[MarkerView]] = {}
     for v in views:
@@ -77,13 +74,10 @@ def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Ca
     if not best:
         raise UserError("no frame shows two markers clearly enough to relate them: record a video in which "
                         "at least two markers are seen together, at several angles")
-    rows = [idx[a] for a, b in best]
-    cols = [idx[b] for a, b in best]
-    vals = [c + 1e-6 for c, _ in best.values()]
-    G = csr_matrix((vals, (rows, cols)), shape=(n, n))
-    ncomp, labels = connected_components(G, directed=False)
+    tree, labels = spanning_forest(n, [(c, idx[a], idx[b]) for (a, b), (c, _) in best.items()])
+    ncomp = len(set(labels))
     if ncomp > 1:
-        pieces = [sorted(marker_ids[i] for i in range(n) if labels[i] == c) for c in range(ncomp)]
+        pieces = [sorted(marker_ids[i] for i in range(n) if labels[i] == c) for c in sorted(set(labels))]
         raise UserError("the markers fall into separate groups never seen together: "
                         + " | ".join(",".join(map(str, p)) for p in pieces)
                         + ": record views that show markers of different groups at once")
@@ -92,9 +86,8 @@ def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Ca
         counts[v.marker] += 1
     if root is None:
         root = max(marker_ids, key=lambda m: (counts[m], -m))
-    tree = minimum_spanning_tree(G).tocoo()
     adj: dict[int, list[tuple[int, np.ndarray]]] = {i: [] for i in range(n)}
-    for i, j in zip(tree.row, tree.col):
+    for i, j in tree:
         a, b = marker_ids[i], marker_ids[j]
         key = (a, b) if (a, b) in best else (b, a)
         T_ab = best[key][1] if key == (a, b) else invert_T(best[key][1])
@@ -110,6 +103,31 @@ def build_initial_map(views: list[MarkerView], marker_ids: list[int], camera: Ca
                 stack.append(j)
     poses = _average(poses, best, idx, root_index=idx[root])
     return root, {marker_ids[i]: T for i, T in poses.items()}, best
+
+
+def spanning_forest(n: int, edges: list[tuple[float, int, int]]) -> tuple[list[tuple[int, int]], list[int]]:
+    """Kruskal's minimum spanning forest of n nodes and undirected edges (cost, i, j): (the tree's edges (i, j)
+    in sorted order, as scipy's ``minimum_spanning_tree`` lists them, which sets the order the initial map's
+    averaging visits the markers in; each node's component label, the smallest node of its component).
+
+    Written here rather than with scipy.sparse.csgraph because the graph has tens of markers and its import
+    was the only use of scipy in ``ram map`` and ``ram estimate`` (0.24 s of a 3.5 s mapping run;
+    ``tests/test_mapping.py`` checks it against scipy's)."""
+    parent = list(range(n))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    tree = []
+    for _, i, j in sorted(edges):
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)
+            tree.append((i, j))
+    return sorted(tree), [find(i) for i in range(n)]
 
 
 def _add_consensus_edges(views: list[MarkerView], best: dict, *, rot_deg: float = 5.0,
