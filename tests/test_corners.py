@@ -149,3 +149,33 @@ def test_a_real_webcams_small_markers_are_refined_and_lie_nearer_the_board_than_
     assert len(ours) >= 0.8 * n
     rms = [float(np.sqrt(np.mean(np.sum(np.concatenate(e) ** 2, axis=1)))) for e in (ours, opencv)]
     assert rms[0] < 0.5 and rms[0] < 0.5 * rms[1], rms
+
+
+@pytest.mark.slow
+def test_the_detectors_noise_model_fits_the_corners_the_refiner_leaves_out():
+    """``corners.detector_sigma_px`` was measured on the benchmark's orbits; on another scene (this orbit of
+    an as-built target through the webcam's processing) each unrefined marker's corner errors over its modelled
+    variance have a median near 1, where DETECTOR_SIGMA_PX alone would be several times too small."""
+    from mapper.detection.corners import DETECTOR_SIGMA_PX, detector_sigma_px
+
+    cfg = DesignConfig().validate()
+    model = TargetModel.from_map(cfg, cfg.design_map()).as_built(np.random.default_rng(7), offset_rms_mm=0.8,
+                                                                 turn_rms_deg=0.8)
+    cam = thesis_webcam()
+    sim = Simulator(model, cam, SimConfig(frames=450, seed=4))
+    sim.processing = PROFILES["webcam"]
+    ref, det = EdgeRefiner.for_camera(cam, cfg.dict_info, sim.rays), make_detector(cfg.dict_info)
+    z2, z2_const = [], []
+    for k in range(0, 450, 15):
+        img, truth = sim.frame(k)
+        fd = detect_one(k, img, det, ref, None)
+        out = ~fd.refined
+        s = detector_sigma_px(fd.reason[out], fd.module_px[out])
+        for i, c, si in zip(fd.ids[out], fd.corners[out], s):
+            e = c - np.array(truth["corners_px"][str(int(i))])
+            z2.append(np.mean(e ** 2) / si ** 2)
+            z2_const.append(np.mean(e ** 2) / DETECTOR_SIGMA_PX ** 2)
+    assert len(z2) >= 10, len(z2)
+    assert 0.3 < np.median(z2) < 3.0 and np.median(z2_const) > 2.0 * np.median(z2), (np.median(z2), np.median(z2_const))
+    assert np.all(detector_sigma_px(np.array([0, 1, 2, 3, 1]), np.array([5.0, 100.0, 3.0, np.nan, 1.0]))
+                  == np.array([DETECTOR_SIGMA_PX, DETECTOR_SIGMA_PX, 0.45, DETECTOR_SIGMA_PX, 2.5]))

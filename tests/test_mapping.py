@@ -271,6 +271,73 @@ def test_disconnected_graph_names_the_pieces():
         build_map(dets, cam, MapperConfig(marker_m=0.088))
 
 
+def _truth_detections(frames: int, seed: int = 0):
+    """(camera, the simulator's exact corners of ``frames`` orbit frames as refined detections)."""
+    from mapper.sim.simulate import SimConfig, Simulator
+    from mapper.sim.target import TargetModel
+    from ramdesign.config import DesignConfig
+
+    cam = thesis_webcam()
+    cfg = DesignConfig().validate()
+    sim = Simulator(TargetModel.from_map(cfg, cfg.design_map()), cam, SimConfig(frames=frames, seed=seed))
+    rng = np.random.default_rng(seed)
+    dets = []
+    for k in range(frames):
+        truth = sim._visible_corners(sim.trajectory.T_cam_ram[k])        # no image needed
+        ids = np.array(sorted(truth))
+        c = np.array([truth[i] for i in ids]) + rng.normal(0.0, 0.03, (len(ids), 4, 2))
+        dets.append(FrameDetections.of(k, ids, c, sigma_px=0.03))
+    return cam, dets
+
+
+def test_a_marker_whose_every_observation_is_rejected_leaves_the_map():
+    """It keeps the initial map's pose and the covariance of no data (it was written so, 4 mm off where it
+    reported 0.004 mm): out of the map, and said so."""
+    import dataclasses
+
+    cam, dets = _truth_detections(24)
+    seen = [int(i) for d in dets for i in d.ids]
+    bad = max(set(seen), key=lambda m: (0 < seen.count(m) <= 6, -m))
+    rng = np.random.default_rng(1)
+    for j, d in enumerate(dets):
+        hit = d.ids == bad
+        if hit.any():       # a different misdetection in each frame: nothing places it consistently
+            c = d.corners.copy()
+            c[hit] += rng.normal(0.0, 25.0, (hit.sum(), 4, 2))
+            dets[j] = dataclasses.replace(d, corners=c, corners_cv=c)
+    res = build_map(dets, cam, MapperConfig(marker_m=0.088, intrinsics="fixed"))
+    assert res.left_out == {bad: seen.count(bad)} and bad not in res.poses and bad not in res.corner_cov_m2
+    assert set(res.poses) == set(seen) - {bad} and bad not in res.marker_obs
+
+
+def test_a_marker_never_refined_reports_its_detectors_noise():
+    """A marker whose every observation is a detector's corners has a covariance scaled from the weight they were
+    solved with (DETECTOR_SIGMA_PX) to their noise (``corners.detector_sigma_px``); the map is the same."""
+    import dataclasses
+
+    from mapper.detection.corners import DETECTOR_SMALL_PX2, REASON_SMALL
+
+    cam, dets = _truth_detections(24)
+    seen = [int(i) for d in dets for i in d.ids]
+    lone = max(set(seen), key=lambda m: (seen.count(m) >= 4, -seen.count(m), m))
+
+    def unrefined(reason):
+        out = []
+        for d in dets:
+            hit = d.ids == lone
+            out.append(dataclasses.replace(d, refined=d.refined & ~hit, reason=np.where(hit, reason, d.reason),
+                                           module_px=np.where(hit, 1.25, d.module_px)))
+        return out
+
+    cfg = MapperConfig(marker_m=0.088, intrinsics="fixed")
+    plain, small = build_map(unrefined(0), cam, cfg), build_map(unrefined(REASON_SMALL), cam, cfg)
+    assert plain.marker_refined_obs[lone] == 0 and plain.marker_refined_obs[max(set(seen) - {lone})] > 0
+    for m in plain.poses:
+        np.testing.assert_array_equal(plain.poses[m], small.poses[m])
+        ratio = (DETECTOR_SMALL_PX2 / 1.25 / 0.3) ** 2 if m == lone else 1.0
+        np.testing.assert_allclose(small.corner_cov_m2[m], ratio * plain.corner_cov_m2[m], rtol=1e-9)
+
+
 def test_no_frame_with_two_markers_is_an_error():
     cam = thesis_webcam()
     c = marker_corners_local(1.0)[:, :2] * 50 + 300

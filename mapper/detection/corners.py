@@ -77,11 +77,33 @@ SIGMA_FLOOR_PX = 0.015      # added (per axis, in quadrature) to every refined c
                              # processing (demosaicing, sharpening, JPEG blocks) leaves errors correlated along an
                              # edge that do not average down over its pixels. The fitted sigma alone covered 90 %
                              # of webcam corners at 2 sigma, 95 % with the floor (the linear sensor: 95 -> 99.6 %)
-DETECTOR_SIGMA_PX = 0.3      # the noise of a detector's (OpenCV's sub-pixel) corners, for markers not refined:
-                             # they are 0.2-0.6 px off on a linear sensor, more through a tone curve
+DETECTOR_SIGMA_PX = 0.3      # the least noise of a detector's (OpenCV's sub-pixel) corners, for markers not refined
+                             # (``detector_sigma_px``): 0.2-0.6 px off on a linear sensor, more through a tone curve
 REASON_SMALL, REASON_BORDER, REASON_FIT = 1, 2, 3     # the first two as marker_kernel.prepare returns them
 REASONS = {REASON_SMALL: f"modules under {MIN_MODULE_PX:g} px", REASON_BORDER: "cut by the image border",
            REASON_FIT: "edges that would not fit one marker: blur, glare, occlusion, a grazing view"}
+# the noise model of a detector's corners where the refiner left a marker out, from each unrefined marker's
+# corner errors (RMS per coordinate) against the simulator's exact corners, 726 markers on 12 orbits (six
+# camera profiles, six held-out cameras): modules under MIN_MODULE_PX (232, median 2.1 px) RMS x module size
+# 2.4 px^2 in the median; cut by the image border (367, modules 18 px in the median) 0.45 px, no trend with
+# size; edges that would not fit (127, median 3.1 px) 6.0 px^2. Under this model the median of each marker's
+# squared errors over its variance is 0.9, 0.9 and 1.0; under DETECTOR_SIGMA_PX alone it was 15, 2.3 and 40.
+DETECTOR_SMALL_PX2 = 2.5
+DETECTOR_BORDER_PX = 0.45
+DETECTOR_FIT_PX2 = 6.0
+
+
+def detector_sigma_px(reason: np.ndarray, module_px: np.ndarray) -> np.ndarray:
+    """(n,) px: the noise per coordinate of OpenCV's corners for markers the refiner left out, by ``reason``
+    (REASONS) and smallest module (px): the constants above, never under DETECTOR_SIGMA_PX, which is also what a
+    marker gets that the refiner did not try (reason 0) or whose module size is not known."""
+    reason = np.asarray(reason, int)
+    mod = np.asarray(module_px, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.select([reason == REASON_SMALL, reason == REASON_BORDER, reason == REASON_FIT],
+                      [DETECTOR_SMALL_PX2 / mod, np.full(mod.shape, DETECTOR_BORDER_PX), DETECTOR_FIT_PX2 / mod],
+                      DETECTOR_SIGMA_PX)
+    return np.where(np.isfinite(s), np.maximum(s, DETECTOR_SIGMA_PX), DETECTOR_SIGMA_PX)
 
 
 @dataclass(frozen=True)

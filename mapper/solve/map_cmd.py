@@ -119,6 +119,20 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                   f"({design_check['rms_mm']:.1f} mm RMS apart): is --marker-mm ({marker_mm:g} mm) the printed "
                   "marker side, and is it this target's design?", file=sys.stderr, flush=True)
     summary["detections"] = detected
+    never = sorted(m for m, n in res.marker_refined_obs.items() if n == 0) if refiner is not None else []
+    if never:
+        sig = res.corner_sigma_mm()
+        print(f"warning: {_markers(never)} could not be refined in any frame (too small or too oblique there), so "
+              f"{'they rest' if len(never) > 1 else 'it rests'} on OpenCV's corners: "
+              f"{', '.join(f'{sig[m]:.2f}' for m in never)} mm (1 sigma), and seen only at grazing views such a "
+              "marker can be further off: film it closer and more squarely", file=sys.stderr, flush=True)
+    if res.left_out:
+        summary["markers_left_out"] = {str(m): {"observations": n, "why": "every observation rejected as an outlier"}
+                                       for m, n in sorted(res.left_out.items())}
+        for m, n in sorted(res.left_out.items()):
+            print(f"warning: marker {m} left out of the map: all {n} of its observations disagree with the others "
+                  "(a misdetection, or a marker seen only at grazing views): film it from more directions",
+                  file=sys.stderr, flush=True)
     if refiner is not None:
         summary["pixel_site_blur"] = refiner.site_blur.as_json()
     if design is not None:      # relative to the map's folder: the two usually move together (ram view reads it)
@@ -163,6 +177,10 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     return summary
 
 
+def _markers(ids: list[int]) -> str:
+    return f"marker {ids[0]}" if len(ids) == 1 else "markers " + ", ".join(map(str, ids))
+
+
 def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, devs, input_spec: str,
              T_out_map: np.ndarray, refined: bool) -> dict:
     sig = res.corner_sigma_mm()
@@ -170,7 +188,8 @@ def _summary(res: MapResult, mm: MarkerMap, marker_mm: float, frame_name: str, d
     markers = {}
     for m in mm.ids:
         cov = np.einsum("ij,kjl,ml->kim", R, res.corner_cov_m2[m], R) * 1e6
-        markers[str(m)] = {"observations": res.marker_obs[m], "reprojection_rms_px": res.marker_rms_px[m],
+        markers[str(m)] = {"observations": res.marker_obs[m], "refined_observations": res.marker_refined_obs.get(m, 0),
+                           "reprojection_rms_px": res.marker_rms_px[m],
                            "weighted_rms_px": res.marker_weighted_rms_px[m],
                            "corner_sigma_mm": sig[m],
                            "corner_covariance_mm2": cov.tolist()}

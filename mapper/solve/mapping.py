@@ -17,7 +17,7 @@ from ramdesign.transforms import transform_points
 
 from mapper.camera import Camera
 from mapper.corner_information import JOINT_SIZE, isotropic_joint, isotropic_shape, joint_of_shapes
-from mapper.detection.corners import DETECTOR_SIGMA_PX
+from mapper.detection.corners import DETECTOR_SIGMA_PX, detector_sigma_px
 from mapper.detection.detect import FrameDetections
 from mapper.solve import bundle, uncertainty
 from mapper.solve.intrinsics import (HELD_OUT_GAIN, MIN_FRAMES, TEST_FRAMES_MOST, IntrinsicsDecision,
@@ -82,6 +82,12 @@ class MapResult:
     # per marker: RMS of its residuals each scaled by its observation's weight, in px of a typical refined
     # corner (unrefined observations, whose raw residuals are ten times larger, count as what they are)
     marker_weighted_rms_px: dict[int, float] = field(default_factory=dict)
+    # markers every observation of which was rejected as an outlier: id -> its observations, none of them in the map
+    left_out: dict[int, int] = field(default_factory=dict)
+    # per marker: its observations whose corners were refined; a marker with none rests on a detector's corners,
+    # which at the grazing views where that happens put it millimetres off (1.9-23 mm on the simulated orbits'
+    # halves and quarters, every such marker; within 1.2 mm with one refined view or more: docs/benchmarks.md)
+    marker_refined_obs: dict[int, int] = field(default_factory=dict)
 
     def marker_map(self, dictionary_name: str, marker_m: float) -> MarkerMap:
         local = marker_corners_local(marker_m)
@@ -183,15 +189,32 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
     cov_g, sigma2 = uncertainty.global_covariance(P, cfg.covariance, clusters=cfg.clusters,
                                                   view_bin_deg=cfg.view_bin_deg)
     corner_cov = uncertainty.corner_covariances(P, cov_g, cfg.marker_m, marker_ids)
-    out_poses = {m: _T(P.R_m[i], P.t_m[i]) for i, m in enumerate(marker_ids)}
+    # a marker whose every observation was rejected has nothing to say where it is: its pose is still the initial
+    # map's and its covariance that of no data, so it leaves the map (it was written with both, 4 mm off where it
+    # reported 0.004 mm, on a quarter of the phone's orbit)
+    seen = np.bincount(P.obs_m[P.active], minlength=len(marker_ids))
+    left_out = {m: int(np.sum(P.obs_m == i)) for i, m in enumerate(marker_ids) if seen[i] == 0}
+    for m in left_out:
+        del corner_cov[m]
+    out_poses = {m: _T(P.R_m[i], P.t_m[i]) for i, m in enumerate(marker_ids) if m not in left_out}
     cam_out = Camera(camera.width, camera.height, P.K, _dist_back(camera, P.dist)) if decision.refine else camera
     mrms, mobs, mwrms = {}, {}, {}
     scaled = P.scaled_residuals(r)
     for i, m in enumerate(marker_ids):
+        if m in left_out:
+            continue
         sel = P.active & (P.obs_m == i)
         mobs[m] = int(sel.sum())
         mrms[m] = float(np.sqrt(np.mean(norms[sel] ** 2))) if sel.any() else float("nan")
         mwrms[m] = float(np.sqrt(np.mean(scaled[sel] ** 2))) if sel.any() else float("nan")
+    in_use = set(used)
+    nref = {m: 0 for m in out_poses}
+    for f, ids, _, sig, *_ in frames:
+        if f in in_use:
+            for m in ids[np.asarray(sig) < DETECTOR_SIGMA_PX]:
+                if int(m) in nref:
+                    nref[int(m)] += 1
+    _detector_noise(corner_cov, [m for m, n in nref.items() if n == 0], dets, in_use)
     cov = {}
     for f in range(len(used)):
         ms = sorted(marker_ids[j] for j in P.obs_m[(P.obs_f == f) & P.active])
@@ -204,7 +227,35 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
                "solve_s": t_ba - t_init, "covariance_s": time.perf_counter() - t_ba}
     return MapResult(out_poses, root, cam_out, used, len(dets), int(P.active.sum()), rejected, mrms, mobs,
                      corner_cov, float(np.sqrt(sigma2 / 2.0)), total_it, norms[P.active].ravel(), cov, timings,
-                     fposes, decision, mwrms)
+                     fposes, decision, mwrms, left_out, nref)
+
+
+def _detector_noise(corner_cov: dict[int, np.ndarray], markers: list[int], dets: list[FrameDetections],
+                    frames: set[int]) -> None:
+    """The covariance of each of ``markers`` (none of its observations refined) scaled from the weight its
+    detector's corners were solved with (DETECTOR_SIGMA_PX) to their noise (``corners.detector_sigma_px``), in
+    place: such a marker's pose rests on those corners alone, so its covariance scales with their variance.
+
+    Why not solve with that noise: it is a weight too, and with it (0.45-2.4 px instead of 0.3 px for the
+    unrefined observations of the 12 orbits of docs/benchmarks.md) their residuals no longer inflated the
+    map's residual scale, by which every marker's covariance is scaled: 0.0158-0.0179 against 0.0188-0.0207 px,
+    and 92.3 % of the orbits' corners within 2 sigma instead of 95.2 %, with the maps as close to the truth (the
+    phone's 0.0064 -> 0.0047 mm, the others within 0.0003 mm). For a marker resting on them alone, the 0.3 px
+    said 0.37 mm where it was 7.9 mm off; the noise says 2.2 mm."""
+    if not markers:
+        return
+    want = set(markers)
+    ratio: dict[int, list[float]] = {m: [] for m in markers}
+    for d in dets:
+        if d.frame not in frames:
+            continue
+        for j, m in enumerate(d.ids):
+            if int(m) in want:
+                s = float(detector_sigma_px(d.reason[j:j + 1], d.module_px[j:j + 1])[0])
+                ratio[int(m)].append((s / DETECTOR_SIGMA_PX) ** 2)
+    for m, r in ratio.items():
+        if r:
+            corner_cov[m] = corner_cov[m] * float(np.mean(r))
 
 
 def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
