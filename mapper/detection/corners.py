@@ -87,7 +87,7 @@ REASONS = {REASON_SMALL: f"modules under {MIN_MODULE_PX:g} px", REASON_BORDER: "
 # camera profiles, six held-out cameras): modules under MIN_MODULE_PX (232, median 2.1 px) RMS x module size
 # 2.4 px^2 in the median; cut by the image border (367, modules 18 px in the median) 0.45 px, no trend with
 # size; edges that would not fit (127, median 3.1 px) 6.0 px^2. Under this model the median of each marker's
-# squared errors over its variance is 0.9, 0.9 and 1.0; under DETECTOR_SIGMA_PX alone it was 15, 2.3 and 40.
+# squared errors over its variance is 0.9, 1.0 and 1.0; under DETECTOR_SIGMA_PX alone it was 16, 2.3 and 41.
 DETECTOR_SMALL_PX2 = 2.5
 DETECTOR_BORDER_PX = 0.45
 DETECTOR_FIT_PX2 = 6.0
@@ -329,11 +329,11 @@ def say_if_compiling() -> None:
 def load_kernels(camera: Camera, dictionary: MarkerDictionary):
     """Load the refinement's compiled kernels from numba's cache on a thread of their own, and return it.
 
-    Why: the first call of a compiled kernel in a process loads it, and numba sets up its compiler with it
-    (0.42-0.5 s on this machine, 0.2 s of it numba's BLAS probe importing scipy, now skipped:
-    ``jit.without_blas_probe``), which ``ram map`` otherwise waits for with one core idle. Started before the video is opened, it runs while the main thread reads
-    the first frames and OpenCV detects their markers (which release the GIL). It refines one marker of
-    ``dictionary`` on a blank image of a 96 x 96 copy of ``camera`` (the same argument types as every real
+    Why: the first call of a compiled kernel in a process loads it, and numba sets up its compiler with it (0.42-0.5
+    s on this machine, 0.2 s of it numba's BLAS probe importing scipy, now skipped: ``jit.without_blas_probe``),
+    which ``ram map`` otherwise waits for with one core idle. Started before the video is opened, it runs while the
+    main thread reads the first frames and OpenCV detects their markers (which release the GIL). It refines one
+    marker of ``dictionary`` on a blank image of a 96 x 96 copy of ``camera`` (the same argument types as every real
     call, so the very machine code the run will use is loaded); any error is left for the real call."""
     import threading
 

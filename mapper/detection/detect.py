@@ -61,13 +61,12 @@ class FrameDetections:
     corner_joint: np.ndarray | None = None
 
     def usable(self, *, unrefined: bool = True, opencv: bool = False) -> tuple[np.ndarray, ...]:
-        """(ids, corners (n,4,2), sigma_px (n,), shape (n,4,3), joint (n,36)) to map with: the refined markers,
-        and with ``unrefined`` the others too, weighed as DETECTOR_SIGMA_PX (``mapping.build_map`` says why not as
-        ``corners.detector_sigma_px``); ``opencv``: every marker with OpenCV's
-        corners (the baseline). ``shape`` and ``joint``: each corner's and the four corners' information times
-        sigma_px^2, the direction of their noise with its size taken out (``corner_information``; the
-        identity where isotropic or not known). The arrays may be the detection's own: read them, do not
-        write."""
+        """(ids, corners (n,4,2), sigma_px (n,), shape (n,4,3), joint (n,36)) to map with: the refined markers, and
+        with ``unrefined`` the others too, weighed as DETECTOR_SIGMA_PX (``mapping._detector_noise`` says why not as
+        ``corners.detector_sigma_px``); ``opencv``: every marker with OpenCV's corners (the baseline). ``shape`` and
+        ``joint``: each corner's and the four corners' information times sigma_px^2, the direction of their noise
+        with its size taken out (``corner_information``; the identity where isotropic or not known). The arrays may
+        be the detection's own: read them, do not write."""
         n = len(self.ids)
         if opencv:
             return (self.ids, self.corners_cv, np.full(n, DETECTOR_SIGMA_PX), isotropic_shape(n),

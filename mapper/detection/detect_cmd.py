@@ -7,15 +7,14 @@ Format::
      "frames": [{"frame": 0, "markers": {"3": {"corners_px": [[x, y] x 4], "refined": true,
                                               "sigma_px": 0.02}}}]}
 
-Corners in the pixel convention of docs/conventions.md (OpenCV's: integer coordinates at pixel centres),
-order TL TR BR BL. ``sigma_px`` is the corner standard deviation per axis: the refiner's estimate for a
-refined marker, the detector's typical error for the others (``corners.detector_sigma_px``: 0.3-2.4 px by why the
-refiner left the marker out and how small its modules are). A refined
-marker also has ``covariance_px2``: the 8 x 8 joint covariance of its corners (x0 y0 x1 y1 x2 y2 x3 y3, px^2),
-which ``sigma_px`` summarises: its four corners come from one homography fit of the marker's edges, so their
-errors are correlated (a marker's size is better known than four independent corners would say, its turn
-less well), and a solver that weighs each marker by the inverse of it gets the right weights
-(``ram estimate`` does).
+Corners in the pixel convention of docs/conventions.md (OpenCV's: integer coordinates at pixel centres), order TL TR
+BR BL. ``sigma_px`` is the corner standard deviation per axis: the refiner's estimate for a refined marker, the
+detector's typical error for the others (``corners.detector_sigma_px``: 0.3-2.5 px by why the refiner left the
+marker out and how small its modules are). A refined marker also has ``covariance_px2``: the 8 x 8 joint covariance
+of its corners (x0 y0 x1 y1 x2 y2 x3 y3, px^2), which ``sigma_px`` summarises: its four corners come from one
+homography fit of the marker's edges, so their errors are correlated (a marker's size is better known than four
+independent corners would say, its turn less well), and a solver that weighs each marker by the inverse of it gets
+the right weights (``ram estimate`` does).
 """
 
 from __future__ import annotations

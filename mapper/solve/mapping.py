@@ -85,7 +85,7 @@ class MapResult:
     # markers every observation of which was rejected as an outlier: id -> its observations, none of them in the map
     left_out: dict[int, int] = field(default_factory=dict)
     # per marker: its observations whose corners were refined; a marker with none rests on a detector's corners,
-    # which at the grazing views where that happens put it millimetres off (1.9-23 mm on the simulated orbits'
+    # which at the grazing views where that happens put it millimetres off (1.9-30 mm on the simulated orbits'
     # halves and quarters, every such marker; within 1.2 mm with one refined view or more: docs/benchmarks.md)
     marker_refined_obs: dict[int, int] = field(default_factory=dict)
 
@@ -241,7 +241,8 @@ def _detector_noise(corner_cov: dict[int, np.ndarray], markers: list[int], dets:
     map's residual scale, by which every marker's covariance is scaled: 0.0158-0.0179 against 0.0188-0.0207 px,
     and 92.3 % of the orbits' corners within 2 sigma instead of 95.2 %, with the maps as close to the truth (the
     phone's 0.0064 -> 0.0047 mm, the others within 0.0003 mm). For a marker resting on them alone, the 0.3 px
-    said 0.37 mm where it was 7.9 mm off; the noise says 2.2 mm."""
+    said 0.37 mm where it was 7.3 mm off (the webcam's half orbit, marker 7, seen once at 84 degrees); the noise
+    says 2.75 mm."""
     if not markers:
         return
     want = set(markers)
