@@ -476,7 +476,9 @@ def test_detect_writes_every_frames_corners(tmp_path):
     assert len(m) >= 15
     for v in m.values():
         c = np.array(v["corners_px"])
-        assert c.shape == (4, 2) and 0 < v["sigma_px"] < 1.0 and isinstance(v["refined"], bool)
+        assert c.shape == (4, 2) and isinstance(v["refined"], bool)
+        # a refined marker's own sigma; the others the detector's noise model (corners.detector_sigma_px)
+        assert 0 < v["sigma_px"] < 1.0 if v["refined"] else 0.3 <= v["sigma_px"] <= 2.5, v
         # TL TR BR BL: clockwise on screen (image y down), a positive shoelace area
         area = 0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
         assert area > 0
