@@ -170,12 +170,33 @@ def test_the_detectors_noise_model_fits_the_corners_the_refiner_leaves_out():
         img, truth = sim.frame(k)
         fd = detect_one(k, img, det, ref, None)
         out = ~fd.refined
-        s = detector_sigma_px(fd.reason[out], fd.module_px[out])
+        s = detector_sigma_px(fd.corners[out])
         for i, c, si in zip(fd.ids[out], fd.corners[out], s):
             e = c - np.array(truth["corners_px"][str(int(i))])
             z2.append(np.mean(e ** 2) / si ** 2)
             z2_const.append(np.mean(e ** 2) / DETECTOR_SIGMA_PX ** 2)
     assert len(z2) >= 10, len(z2)
     assert 0.3 < np.median(z2) < 3.0 and np.median(z2_const) > 2.0 * np.median(z2), (np.median(z2), np.median(z2_const))
-    assert np.all(detector_sigma_px(np.array([0, 1, 2, 3, 1]), np.array([5.0, 100.0, 3.0, np.nan, 1.0]))
-                  == np.array([DETECTOR_SIGMA_PX, DETECTOR_SIGMA_PX, 0.45, DETECTOR_SIGMA_PX, 2.5]))
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_allclose(detector_sigma_px(np.array([square * 90, square * [90, 9]])), [0.45, 2.5])
+
+
+def test_foreshortening_is_the_homographys_module_sizes(rng):
+    """``corners.foreshortening`` (a closed form, vectorised) against the singular values of the Jacobian, at
+    the centre, of the homography solved by a direct linear transform."""
+    from mapper.detection.corners import foreshortening
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    quads = square * rng.uniform(20, 200, (300, 1, 1)) + rng.normal(0, 1, (300, 4, 2)) * rng.uniform(0, 30, (300, 1, 1))
+    want = []
+    for q in quads:
+        A = []
+        for (u, v), (x, y) in zip(square, q):
+            A += [[u, v, 1, 0, 0, 0, -x * u, -x * v, -x], [0, 0, 0, u, v, 1, -y * u, -y * v, -y]]
+        H = np.linalg.svd(np.array(A))[2][-1].reshape(3, 3)
+        p = H @ [0.5, 0.5, 1.0]
+        J = (H[:2, :2] - np.outer(p[:2] / p[2], H[2, :2])) / p[2]
+        s = np.linalg.svd(J, compute_uv=False)
+        want.append(s[1] / s[0])
+    np.testing.assert_allclose(foreshortening(quads), want, rtol=1e-8)
+    assert foreshortening(square[None] * 50)[0] == pytest.approx(1.0)

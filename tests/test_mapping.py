@@ -310,32 +310,32 @@ def test_a_marker_whose_every_observation_is_rejected_leaves_the_map():
     assert set(res.poses) == set(seen) - {bad} and bad not in res.marker_obs
 
 
-def test_a_marker_never_refined_reports_its_detectors_noise():
+def test_a_marker_never_refined_reports_its_detectors_noise(monkeypatch):
     """A marker whose every observation is a detector's corners has a covariance scaled from the weight they were
-    solved with (DETECTOR_SIGMA_PX) to their noise (``corners.detector_sigma_px``); the map is the same."""
+    solved with (DETECTOR_SIGMA_PX) to their noise (``corners.detector_sigma_px``, by how foreshortened each
+    view is); the map is the same."""
     import dataclasses
 
-    from mapper.detection.corners import DETECTOR_SMALL_PX2, REASON_SMALL
+    from mapper.detection.corners import DETECTOR_SIGMA_PX, detector_sigma_px
+    from mapper.solve import mapping
 
     cam, dets = _truth_detections(24)
     seen = [int(i) for d in dets for i in d.ids]
     lone = max(set(seen), key=lambda m: (seen.count(m) >= 4, -seen.count(m), m))
-
-    def unrefined(reason):
-        out = []
-        for d in dets:
-            hit = d.ids == lone
-            out.append(dataclasses.replace(d, refined=d.refined & ~hit, reason=np.where(hit, reason, d.reason),
-                                           module_px=np.where(hit, 1.25, d.module_px)))
-        return out
-
+    dets = [dataclasses.replace(d, refined=d.refined & (d.ids != lone)) for d in dets]
     cfg = MapperConfig(marker_m=0.088, intrinsics="fixed")
-    plain, small = build_map(unrefined(0), cam, cfg), build_map(unrefined(REASON_SMALL), cam, cfg)
-    assert plain.marker_refined_obs[lone] == 0 and plain.marker_refined_obs[max(set(seen) - {lone})] > 0
+    scaled = build_map(dets, cam, cfg)
+    monkeypatch.setattr(mapping, "detector_sigma_px", lambda c: np.full(len(c), DETECTOR_SIGMA_PX))
+    plain = build_map(dets, cam, cfg)
+    others = [n for m, n in scaled.marker_refined_obs.items() if m != lone]
+    assert scaled.marker_refined_obs[lone] == 0 and min(others) > 0
+    views = np.array([d.corners[d.ids == lone][0] for d in dets if lone in d.ids])
+    ratio = float(np.mean((detector_sigma_px(views) / DETECTOR_SIGMA_PX) ** 2))
+    assert ratio > 2.0
     for m in plain.poses:
-        np.testing.assert_array_equal(plain.poses[m], small.poses[m])
-        ratio = (DETECTOR_SMALL_PX2 / 1.25 / 0.3) ** 2 if m == lone else 1.0
-        np.testing.assert_allclose(small.corner_cov_m2[m], ratio * plain.corner_cov_m2[m], rtol=1e-9)
+        np.testing.assert_array_equal(plain.poses[m], scaled.poses[m])
+        np.testing.assert_allclose(scaled.corner_cov_m2[m], (ratio if m == lone else 1.0) * plain.corner_cov_m2[m],
+                                   rtol=1e-9)
 
 
 def test_no_frame_with_two_markers_is_an_error():

@@ -77,33 +77,52 @@ SIGMA_FLOOR_PX = 0.015      # added (per axis, in quadrature) to every refined c
                              # processing (demosaicing, sharpening, JPEG blocks) leaves errors correlated along an
                              # edge that do not average down over its pixels. The fitted sigma alone covered 90 %
                              # of webcam corners at 2 sigma, 95 % with the floor (the linear sensor: 95 -> 99.6 %)
-DETECTOR_SIGMA_PX = 0.3      # the least noise of a detector's (OpenCV's sub-pixel) corners, for markers not refined
-                             # (``detector_sigma_px``): 0.2-0.6 px off on a linear sensor, more through a tone curve
+DETECTOR_SIGMA_PX = 0.3      # what a detector's (OpenCV's sub-pixel) corners are weighed as, for markers not
+                             # refined, and what sets them apart from refined ones; their noise is larger
+                             # (``detector_sigma_px``, which ``mapping._detector_noise`` reports them with)
 REASON_SMALL, REASON_BORDER, REASON_FIT = 1, 2, 3     # the first two as marker_kernel.prepare returns them
 REASONS = {REASON_SMALL: f"modules under {MIN_MODULE_PX:g} px", REASON_BORDER: "cut by the image border",
            REASON_FIT: "edges that would not fit one marker: blur, glare, occlusion, a grazing view"}
-# the noise model of a detector's corners where the refiner left a marker out, from each unrefined marker's
-# corner errors (RMS per coordinate) against the simulator's exact corners, 726 markers on 12 orbits (six
-# camera profiles, six held-out cameras): modules under MIN_MODULE_PX (232, median 2.1 px) RMS x module size
-# 2.4 px^2 in the median; cut by the image border (367, modules 18 px in the median) 0.45 px, no trend with
-# size; edges that would not fit (127, median 3.1 px) 6.0 px^2. Under this model the median of each marker's
-# squared errors over its variance is 0.9, 1.0 and 1.0; under DETECTOR_SIGMA_PX alone it was 16, 2.3 and 41.
-DETECTOR_SMALL_PX2 = 2.5
-DETECTOR_BORDER_PX = 0.45
-DETECTOR_FIT_PX2 = 6.0
+# the noise of a detector's corners where the refiner left a marker out (``detector_sigma_px``): OpenCV's corners
+# grow worse as a marker is foreshortened, a flat quadrilateral's corners being poorly placed along its short
+# direction. Measured per marker (RMS per coordinate): on the benchmark's 12 simulated orbits (six profiles, six
+# held-out cameras; 726 unrefined markers against the exact corners, 582 of them foreshortened under 0.25) and
+# on the real prints of bench_real.py (4 caliscope webcams and the OpenCV tutorial photos; 176 markers against the
+# board's prediction, which is itself 0.20-0.34 px from our refined corners): under this model the median of
+# each marker's squared errors over its variance is 0.39-1.61 on the orbits (by the refiner's reason) and
+# 0.57-2.52 on the prints; under DETECTOR_SIGMA_PX alone 4.9 on the orbits and 1.6-5.7 on the prints.
+DETECTOR_NOISE_FLOOR_PX = 0.45       # a marker seen squarely
+DETECTOR_FORESHORTENING_PX = 0.25    # divided by the foreshortening (smallest over largest module size)
 
 
-def detector_sigma_px(reason: np.ndarray, module_px: np.ndarray) -> np.ndarray:
-    """(n,) px: the noise per coordinate of OpenCV's corners for markers the refiner left out, by ``reason``
-    (REASONS) and smallest module (px): the constants above, never under DETECTOR_SIGMA_PX, which is also what a
-    marker gets that the refiner did not try (reason 0) or whose module size is not known."""
-    reason = np.asarray(reason, int)
-    mod = np.asarray(module_px, float)
+def foreshortening(corners_px: np.ndarray) -> np.ndarray:
+    """(n,) each quadrilateral's (n,4,2) px smallest over largest image size of a module at its centre (1: seen
+    squarely, near 0: edge on), from the square-to-quadrilateral homography (Heckbert's closed form)."""
+    c = np.asarray(corners_px, float).reshape(-1, 4, 2)
+    x, y = c[..., 0], c[..., 1]
+    sx, sy = x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3], y[:, 0] - y[:, 1] + y[:, 2] - y[:, 3]
+    dx1, dx2, dy1, dy2 = x[:, 1] - x[:, 2], x[:, 3] - x[:, 2], y[:, 1] - y[:, 2], y[:, 3] - y[:, 2]
+    den = dx1 * dy2 - dx2 * dy1
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.select([reason == REASON_SMALL, reason == REASON_BORDER, reason == REASON_FIT],
-                      [DETECTOR_SMALL_PX2 / mod, np.full(mod.shape, DETECTOR_BORDER_PX), DETECTOR_FIT_PX2 / mod],
-                      DETECTOR_SIGMA_PX)
-    return np.where(np.isfinite(s), np.maximum(s, DETECTOR_SIGMA_PX), DETECTOR_SIGMA_PX)
+        g, h = (sx * dy2 - dx2 * sy) / den, (dx1 * sy - sx * dy1) / den
+        a, b = x[:, 1] - x[:, 0] + g * x[:, 1], x[:, 3] - x[:, 0] + h * x[:, 3]
+        d, e = y[:, 1] - y[:, 0] + g * y[:, 1], y[:, 3] - y[:, 0] + h * y[:, 3]
+        w = 0.5 * g + 0.5 * h + 1.0
+        px, py = (0.5 * a + 0.5 * b + x[:, 0]) / w, (0.5 * d + 0.5 * e + y[:, 0]) / w
+        J = np.stack([np.stack([a - px * g, b - px * h], -1),
+                      np.stack([d - py * g, e - py * h], -1)], -2) / w[:, None, None]
+        sv = np.linalg.svd(np.where(np.isfinite(J), J, 0.0), compute_uv=False)
+        out = sv[:, 1] / sv[:, 0]
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+def detector_sigma_px(corners_px: np.ndarray) -> np.ndarray:
+    """(n,) px: the noise per coordinate of OpenCV's corners (n,4,2) of markers the refiner left out, by how
+    foreshortened each is (the constants above); never under DETECTOR_SIGMA_PX, 10 px for a degenerate one."""
+    f = foreshortening(corners_px)
+    with np.errstate(divide="ignore"):
+        s = np.maximum(DETECTOR_NOISE_FLOOR_PX, DETECTOR_FORESHORTENING_PX / f)
+    return np.where(np.isfinite(s), np.maximum(s, DETECTOR_SIGMA_PX), 10.0)
 
 
 @dataclass(frozen=True)

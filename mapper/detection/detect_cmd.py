@@ -9,8 +9,8 @@ Format::
 
 Corners in the pixel convention of docs/conventions.md (OpenCV's: integer coordinates at pixel centres), order TL TR
 BR BL. ``sigma_px`` is the corner standard deviation per axis: the refiner's estimate for a refined marker, the
-detector's typical error for the others (``corners.detector_sigma_px``: 0.3-2.5 px by why the refiner left the
-marker out and how small its modules are). A refined marker also has ``covariance_px2``: the 8 x 8 joint covariance
+detector's typical error for the others (``corners.detector_sigma_px``: 0.45 px for a marker seen squarely, more
+as it is foreshortened). A refined marker also has ``covariance_px2``: the 8 x 8 joint covariance
 of its corners (x0 y0 x1 y1 x2 y2 x3 y3, px^2), which ``sigma_px`` summarises: its four corners come from one
 homography fit of the marker's edges, so their errors are correlated (a marker's size is better known than four
 independent corners would say, its turn less well), and a solver that weighs each marker by the inverse of it gets
@@ -39,7 +39,7 @@ def detections_json(dets, dictionary_name: str, camera_path: Path) -> dict:
     frames = []
     for d in dets:
         markers = {}
-        unrefined = detector_sigma_px(d.reason, d.module_px)
+        unrefined = detector_sigma_px(d.corners)
         for i, mid in enumerate(d.ids):
             s = float(d.sigma_px[i]) if d.refined[i] and np.isfinite(d.sigma_px[i]) else float(unrefined[i])
             m = {"corners_px": np.round(d.corners[i], 5).tolist(), "refined": bool(d.refined[i]),

@@ -236,13 +236,14 @@ def _detector_noise(corner_cov: dict[int, np.ndarray], markers: list[int], dets:
     detector's corners were solved with (DETECTOR_SIGMA_PX) to their noise (``corners.detector_sigma_px``), in
     place: such a marker's pose rests on those corners alone, so its covariance scales with their variance.
 
-    Why not solve with that noise: it is a weight too, and with it (0.45-2.4 px instead of 0.3 px for the
-    unrefined observations of the 12 orbits of docs/benchmarks.md) their residuals no longer inflated the
-    map's residual scale, by which every marker's covariance is scaled: 0.0158-0.0179 against 0.0188-0.0207 px,
-    and 92.3 % of the orbits' corners within 2 sigma instead of 95.2 %, with the maps as close to the truth (the
-    phone's 0.0064 -> 0.0047 mm, the others within 0.0003 mm). For a marker resting on them alone, the 0.3 px
-    said 0.37 mm where it was 7.3 mm off (the webcam's half orbit, marker 7, seen once at 84 degrees); the noise
-    says 2.75 mm."""
+    Why not solve with that noise: it is a weight too, and with it (a first version of it, by the refiner's
+    reason, 0.45-2.4 px for the unrefined observations of the 12 orbits of docs/benchmarks.md) their residuals no
+    longer inflated the map's residual scale, by which every marker's covariance is scaled: 0.0158-0.0179
+    against 0.0188-0.0207 px, and 92.3 % of the orbits' corners within 2 sigma instead of 95.2 %, with the maps
+    as close to the truth (the phone's 0.0064 -> 0.0047 mm, the others within 0.0003 mm). For a marker resting
+    on them alone, the 0.3 px said 0.37 mm where it was 7.3 mm off (the webcam's half orbit, marker 7, seen once
+    at 84 degrees); the noise says 2.87 mm. The OpenCV tutorial photos' six never-refined markers are 0.5-1.2 mm
+    off the printed board and report 0.70-1.12 mm."""
     if not markers:
         return
     want = set(markers)
@@ -252,7 +253,7 @@ def _detector_noise(corner_cov: dict[int, np.ndarray], markers: list[int], dets:
             continue
         for j, m in enumerate(d.ids):
             if int(m) in want:
-                s = float(detector_sigma_px(d.reason[j:j + 1], d.module_px[j:j + 1])[0])
+                s = float(detector_sigma_px(d.corners[j:j + 1])[0])
                 ratio[int(m)].append((s / DETECTOR_SIGMA_PX) ** 2)
     for m, r in ratio.items():
         if r:
