@@ -97,20 +97,14 @@ DETECTOR_FORESHORTENING_PX = 0.25    # divided by the foreshortening (smallest o
 
 def foreshortening(corners_px: np.ndarray) -> np.ndarray:
     """(n,) each quadrilateral's (n,4,2) px smallest over largest image size of a module at its centre (1: seen
-    squarely, near 0: edge on), from the square-to-quadrilateral homography (Heckbert's closed form)."""
-    c = np.asarray(corners_px, float).reshape(-1, 4, 2)
-    x, y = c[..., 0], c[..., 1]
-    sx, sy = x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3], y[:, 0] - y[:, 1] + y[:, 2] - y[:, 3]
-    dx1, dx2, dy1, dy2 = x[:, 1] - x[:, 2], x[:, 3] - x[:, 2], y[:, 1] - y[:, 2], y[:, 3] - y[:, 2]
-    den = dx1 * dy2 - dx2 * dy1
+    squarely, near 0: edge on, 0 where the homography is not finite): the singular values of the Jacobian, at the
+    centre, of the homography from the unit square (``homographies``, which the refiner's start already solved
+    for the same corners, so a degenerate quadrilateral never gets here)."""
+    H = homographies(UNIT_SQUARE, corners_px)
     with np.errstate(divide="ignore", invalid="ignore"):
-        g, h = (sx * dy2 - dx2 * sy) / den, (dx1 * sy - sx * dy1) / den
-        a, b = x[:, 1] - x[:, 0] + g * x[:, 1], x[:, 3] - x[:, 0] + h * x[:, 3]
-        d, e = y[:, 1] - y[:, 0] + g * y[:, 1], y[:, 3] - y[:, 0] + h * y[:, 3]
-        w = 0.5 * g + 0.5 * h + 1.0
-        px, py = (0.5 * a + 0.5 * b + x[:, 0]) / w, (0.5 * d + 0.5 * e + y[:, 0]) / w
-        J = np.stack([np.stack([a - px * g, b - px * h], -1),
-                      np.stack([d - py * g, e - py * h], -1)], -2) / w[:, None, None]
+        p = H @ np.array([0.5, 0.5, 1.0])                                      # (n,3)
+        x = p[:, :2] / p[:, 2:]                                               # the centre's image, px
+        J = (H[:, :2, :2] - x[:, :, None] * H[:, None, 2, :2]) / p[:, 2, None, None]
         sv = np.linalg.svd(np.where(np.isfinite(J), J, 0.0), compute_uv=False)
         out = sv[:, 1] / sv[:, 0]
     return np.where(np.isfinite(out), out, 0.0)
@@ -118,11 +112,10 @@ def foreshortening(corners_px: np.ndarray) -> np.ndarray:
 
 def detector_sigma_px(corners_px: np.ndarray) -> np.ndarray:
     """(n,) px: the noise per coordinate of OpenCV's corners (n,4,2) of markers the refiner left out, by how
-    foreshortened each is (the constants above); never under DETECTOR_SIGMA_PX, 10 px for a degenerate one."""
-    f = foreshortening(corners_px)
+    foreshortened each is (the constants above; 10 px where the foreshortening is 0)."""
     with np.errstate(divide="ignore"):
-        s = np.maximum(DETECTOR_NOISE_FLOOR_PX, DETECTOR_FORESHORTENING_PX / f)
-    return np.where(np.isfinite(s), np.maximum(s, DETECTOR_SIGMA_PX), 10.0)
+        s = np.maximum(DETECTOR_NOISE_FLOOR_PX, DETECTOR_FORESHORTENING_PX / foreshortening(corners_px))
+    return np.where(np.isfinite(s), s, 10.0)
 
 
 @dataclass(frozen=True)

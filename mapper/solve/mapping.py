@@ -246,14 +246,11 @@ def _detector_noise(corner_cov: dict[int, np.ndarray], markers: list[int], dets:
     off the printed board and report 0.70-1.12 mm."""
     if not markers:
         return
-    want = set(markers)
     ratio: dict[int, list[float]] = {m: [] for m in markers}
     for d in dets:
-        if d.frame not in frames:
-            continue
-        for j, m in enumerate(d.ids):
-            if int(m) in want:
-                s = float(detector_sigma_px(d.corners[j:j + 1])[0])
+        hit = np.isin(d.ids, markers) if d.frame in frames else np.zeros(len(d.ids), bool)
+        if hit.any():
+            for m, s in zip(d.ids[hit], detector_sigma_px(d.corners[hit])):
                 ratio[int(m)].append((s / DETECTOR_SIGMA_PX) ** 2)
     for m, r in ratio.items():
         if r:
