@@ -336,6 +336,13 @@ def test_a_marker_never_refined_reports_its_detectors_noise(monkeypatch):
         np.testing.assert_array_equal(plain.poses[m], scaled.poses[m])
         np.testing.assert_allclose(scaled.corner_cov_m2[m], (ratio if m == lone else 1.0) * plain.corner_cov_m2[m],
                                    rtol=1e-9)
+    # no marker refined at all (--no-refine): the residuals' variance, which scales the covariance, is the
+    # detector's corners' own already, so nothing is scaled again
+    none = [dataclasses.replace(d, refined=np.zeros(len(d.ids), bool)) for d in dets]
+    plain_none = build_map(none, cam, cfg)
+    monkeypatch.undo()
+    for m, c in build_map(none, cam, cfg).corner_cov_m2.items():
+        np.testing.assert_array_equal(c, plain_none.corner_cov_m2[m])
 
 
 def test_no_frame_with_two_markers_is_an_error():

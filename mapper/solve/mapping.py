@@ -214,7 +214,8 @@ def build_map(dets: list[FrameDetections], camera: Camera, cfg: MapperConfig, *,
             for m in ids[np.asarray(sig) < DETECTOR_SIGMA_PX]:
                 if int(m) in nref:
                     nref[int(m)] += 1
-    _detector_noise(corner_cov, [m for m, n in nref.items() if n == 0], dets, in_use)
+    if any(nref.values()):      # else the residual scale is the detector's corners' own (--no-refine): as it is
+        _detector_noise(corner_cov, [m for m, n in nref.items() if n == 0], dets, in_use)
     cov = {}
     for f in range(len(used)):
         ms = sorted(marker_ids[j] for j in P.obs_m[(P.obs_f == f) & P.active])
@@ -234,7 +235,9 @@ def _detector_noise(corner_cov: dict[int, np.ndarray], markers: list[int], dets:
                     frames: set[int]) -> None:
     """The covariance of each of ``markers`` (none of its observations refined) scaled from the weight its
     detector's corners were solved with (DETECTOR_SIGMA_PX) to their noise (``corners.detector_sigma_px``), in
-    place: such a marker's pose rests on those corners alone, so its covariance scales with their variance.
+    place: such a marker's pose rests on those corners alone, so its covariance scales with their variance. Only
+    where other markers were refined: the covariance is scaled by the residuals' variance, which the refined
+    observations set; a map of detector's corners alone (``--no-refine``) has theirs in it already.
 
     Why not solve with that noise: it is a weight too, and with it (a first version of it, by the refiner's
     reason, 0.45-2.4 px for the unrefined observations of the 12 orbits of docs/benchmarks.md) their residuals no
@@ -248,8 +251,8 @@ def _detector_noise(corner_cov: dict[int, np.ndarray], markers: list[int], dets:
         return
     ratio: dict[int, list[float]] = {m: [] for m in markers}
     for d in dets:
-        hit = np.isin(d.ids, markers) if d.frame in frames else np.zeros(len(d.ids), bool)
-        if hit.any():
+        hit = np.isin(d.ids, markers)
+        if d.frame in frames and hit.any():
             for m, s in zip(d.ids[hit], detector_sigma_px(d.corners[hit])):
                 ratio[int(m)].append((s / DETECTOR_SIGMA_PX) ** 2)
     for m, r in ratio.items():
