@@ -95,7 +95,9 @@ def run_estimate(input_spec: str, map_path: Path, camera_path: Path, out: str, *
                                     "p95_rms_px": float(np.percentile(v, 95)) if v else None}
                            for m, v in stats.items()}}
     ref = tracker.refiner
-    if ref is not None and ref.site_blur is not None:       # what the refiner measured of the camera, as map.json
+    if ref is not None and ref.sharpening is not None:      # what the refiner measured of the camera, as map.json
+        summary["sharpening"] = ref.sharpening.as_json()
+    if ref is not None and ref.site_blur is not None:
         summary["pixel_site_blur"] = ref.site_blur.as_json()
     if ref is not None and ref.tone is not None:
         summary["tone_curve"] = ref.tone.as_json()

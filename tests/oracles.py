@@ -60,12 +60,14 @@ def select(rx, ry, gray, fx, H, box, dep, m, end, half, junction) -> dict[int, n
             for k in np.unique(g[g >= 0])}
 
 
-def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var, sw=None):
+def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var, sw=None, usm=(0.0, 0.0)):
     """``edgefit_kernel.fit_edges`` one edge at a time, with scipy's exact normal distribution: the same
-    model (blur classes ``cls`` per pixel, tied through ``blur_var`` (4,3) or free when it is empty),
-    ridge, damping, steps and stopping rule, each pixel's residual weighted by sw (default 1). Edge k's pixels
-    are starts[k]..+counts[k]. Returns (P, costs)."""
+    model (blur classes ``cls`` per pixel, tied through ``blur_var`` (4,3) or free when it is empty; an
+    unsharp mask of amount usm[0] and variance usm[1] px^2), ridge, damping, steps and stopping rule, each
+    pixel's residual weighted by sw (default 1). Edge k's pixels are starts[k]..+counts[k]. Returns (P,
+    costs). The Jacobian is by central differences of the profile, not written out as the kernel's is."""
     sw = np.ones(len(x)) if sw is None else np.asarray(sw, float)
+    k_usm, v_usm = usm
     P = np.array(P, float)
     costs = np.zeros(len(P))
     tied = len(blur_var) == 4
@@ -81,15 +83,21 @@ def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var, sw=None):
             sig = np.sqrt(var)
         else:
             sig, w4 = np.exp(np.clip(q[4 + cs], -6, 3)), np.ones(len(xs))
-        z = (c * xs + s * ys - q[1]) / sig
-        Phi = ndtr(z)
-        phi = INV_SQRT_2PI * np.exp(-0.5 * z * z)
+        u = c * xs + s * ys - q[1]
+
+        def profile(u, sig):
+            return (1 + k_usm) * ndtr(u / sig) - k_usm * ndtr(u / np.sqrt(sig * sig + v_usm))
+
+        Phi = profile(u, sig)
+        h = 1e-6
+        slope = (profile(u + h, sig) - profile(u - h, sig)) / (2 * h)
+        dlog = (profile(u, sig * np.exp(h)) - profile(u, sig * np.exp(-h))) / (2 * h)   # d / d log sigma_c
         r = (q[2] + q[3] * Phi - vs) * ws
-        gg = q[3] * phi / sig
+        gg = q[3] * slope
         J = np.zeros((len(xs), 8))
-        J[:, :4] = np.stack([gg * (-s * xs + c * ys), -gg, np.ones_like(z), Phi], axis=1)
+        J[:, :4] = np.stack([gg * (-s * xs + c * ys), -gg, np.ones_like(u), Phi], axis=1)
         col = np.full(len(xs), 4) if tied else 4 + cs
-        J[np.arange(len(xs)), col] = -q[3] * phi * z * w4
+        J[np.arange(len(xs)), col] = q[3] * dlog * w4
         J *= ws[:, None]
         A = J.T @ J + np.diag(np.r_[np.zeros(4), np.full(4, 0.01 * q[3] ** 2)])
         return float(r @ r), A, J.T @ r

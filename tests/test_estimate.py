@@ -88,8 +88,8 @@ def test_tone_curve_option_measures_the_curve(stations, tmp_path):
            for r, f in zip(_rows(out), truth)]
     assert np.median(err) * 1000 < 0.3, np.median(err)
     plain = json.loads((stations / "poses.json").read_text())
-    # the tone curve off by default; the sites' blur always reported
-    assert "tone_curve" not in plain and plain["pixel_site_blur"]["edges"] > 0
+    # the tone curve off by default; the sites' blur and the sharpening always reported
+    assert "tone_curve" not in plain and plain["pixel_site_blur"]["edges"] > 0 and plain["sharpening"]["edges"] > 0
 
 
 def test_check_reports_stations_against_truth(stations, tmp_path):

@@ -79,11 +79,13 @@ def test_pixel_selection_matches_the_oracle(frame):
     assert checked >= 3
 
 
-@pytest.mark.parametrize("blur,weighted", [("tied", False), ("free", False), ("tied", True)])
-def test_edge_fit_matches_the_oracle(frame, blur, weighted):
+@pytest.mark.parametrize("blur,weighted,usm", [("tied", False, 0.0), ("free", False, 0.0), ("tied", True, 0.0),
+                                               ("tied", False, 0.8), ("free", False, 0.8)])
+def test_edge_fit_matches_the_oracle(frame, blur, weighted, usm):
     """Both blur models: the sites' blurs tied through a camera's variances (a bilinear demosaic's, as
-    ``site_blur`` measures it), and fitted freely per site (what it measures them from); and pixels weighted
-    (as through a tone curve undone)."""
+    ``site_blur`` measures it), and fitted freely per site (what it measures them from); pixels weighted
+    (as through a tone curve undone); and an unsharp mask in the model (``sharpening``), against the oracle's
+    Jacobian by finite differences of the profile."""
     from mapper.detection.edgefit_kernel import NP, fit_edges, levels
     from mapper.camera.rays import undistort_pixels
 
@@ -116,8 +118,9 @@ def test_edge_fit_matches_the_oracle(frame, blur, weighted):
                 if blur == "tied" else np.zeros((0, 3)))
     P = P0.copy()
     sw = 1.0 / np.sqrt(0.5 + v / 128.0) if weighted else np.ones(len(v))
-    C = fit_edges(x, y, v, sw, starts4, counts4, P, 6, np.zeros((len(P), NP, NP)), blur_var)
-    P_ref, C_ref = oracles.fit_edges(x, y, v, q, starts, counts, P0, 6, blur_var, sw)
+    mask = np.array([usm, 1.1 ** 2])
+    C = fit_edges(x, y, v, sw, starts4, counts4, P, 6, np.zeros((len(P), NP, NP)), blur_var, mask)
+    P_ref, C_ref = oracles.fit_edges(x, y, v, q, starts, counts, P0, 6, blur_var, sw, usm=tuple(mask))
     np.testing.assert_allclose(P[:, :2], P_ref[:, :2], atol=1e-5)
     np.testing.assert_allclose(P[:, 2:], P_ref[:, 2:], rtol=1e-4, atol=1e-3)
     np.testing.assert_allclose(C, C_ref, rtol=1e-4)
@@ -192,6 +195,39 @@ def test_edge_profile_matches_the_normal_distribution():
     assert np.all(got[~inside, 0] < 1e-8)      # capped: flat beyond six sigmas
 
 
+
+@pytest.mark.parametrize("blur", ["tied", "free"])
+def test_the_sharpened_edge_models_gradient_is_its_costs(rng, blur):
+    """The edge fit's normal equations with an unsharp mask in the model (``sharpening``): the gradient J^T r
+    they return is half the finite-difference gradient of the cost they return, in every parameter, and at the
+    parameters a sharpened edge was made with its cost is a fraction of the plain step's."""
+    from mapper.detection.edgefit_kernel import NP, normal_equations
+
+    n = 400
+    x, y = rng.uniform(-3, 3, n), rng.uniform(-10, 10, n)
+    z = (np.cos(0.1) * x + np.sin(0.1) * y - 0.2) / 0.9
+    from scipy.stats import norm
+
+    v = 60 + 140 * (1.8 * norm.cdf(z) - 0.8 * norm.cdf(z / 1.5)) + rng.normal(0, 2, n)
+    st, ct = np.array([0, 100, 200, 300]), np.full(4, 100)
+    # isotropic site offsets: the kernel's Jacobian leaves out how a site's blur turns with the edge's normal
+    blur_var = (np.array([[0.02, 0.0, 0.02], [-0.01, 0.0, -0.01], [0.01, 0.0, 0.01], [-0.02, 0.0, -0.02]])
+                if blur == "tied" else np.zeros((0, 3)))
+    q = np.array([0.1, 0.2, 60.0, 140.0, np.log(0.9), np.log(0.88), np.log(0.92), np.log(0.9)])
+    usm = np.array([0.8, 1.35 ** 2 - 0.9 ** 2])             # the mask the pixels were made with
+    A, g = np.zeros((NP, NP)), np.zeros(NP)
+    cost = normal_equations(x, y, v, np.ones(n), st, ct, q, A, g, blur_var, usm)
+    num = np.zeros(NP)
+    for i in range(NP):
+        h = 1e-6 * max(1.0, abs(q[i]))
+        dq = np.zeros(NP)
+        dq[i] = h
+        num[i] = (normal_equations(x, y, v, np.ones(n), st, ct, q + dq, A.copy(), g.copy(), blur_var, usm)
+                  - normal_equations(x, y, v, np.ones(n), st, ct, q - dq, A.copy(), g.copy(), blur_var, usm)) / (4 * h)
+    used = slice(0, 5) if blur == "tied" else slice(0, NP)        # tied: the other blurs stay put
+    np.testing.assert_allclose(g[used], num[used], rtol=2e-5)
+    plain = normal_equations(x, y, v, np.ones(n), st, ct, q, A.copy(), g.copy(), blur_var, np.zeros(2))
+    assert cost < 0.2 * plain
 def test_compiled_undistortion_matches_the_numpy_newton(rng):
     from mapper.camera.rays import undistort_pixels
 

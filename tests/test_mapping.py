@@ -54,8 +54,9 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
     # not on a terminal: no progress bar, no solver chatter; what was detected, the pixel sites' blur measured,
     # the intrinsics, what was written
     lines = res.stderr.splitlines()
-    assert len(lines) == 4 and "refined" in lines[0] and lines[1].startswith("pixel sites' blur") \
-        and lines[2].startswith("intrinsics ") and lines[3].startswith("wrote "), res.stderr
+    assert len(lines) == 5 and "refined" in lines[0] and lines[1].startswith("sharpening: an unsharp mask") \
+        and lines[2].startswith("pixel sites' blur") and lines[3].startswith("intrinsics ") \
+        and lines[4].startswith("wrote "), res.stderr
     mm = MarkerMap.load(out)
     truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
     assert mm.ids == sorted(truth)
@@ -67,6 +68,8 @@ def test_map_command_meets_the_accuracy_goal(simulated, tmp_path):
     assert np.sqrt(np.mean(np.sum(direct ** 2, axis=1))) * 1000 < 0.5
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["frames_used"] > 40 and side["frame"].startswith("RAM")
+    # the simulated webcam sharpens (0.6 at 1 px): found, and put into the edge model
+    assert side["sharpening"]["modelled"] and side["sharpening"]["edge_residual_gain"] > 0.01, side["sharpening"]
     assert side["timings_s"]["report_s"] > 0 and (tmp_path / "report" / "report.pdf").exists()
     # an orbit in 80 frames turns 4.5 degrees a frame: too fast to predict, every frame is detected
     assert 0 <= side["detections"]["frames_predicted"] <= 80 * 7 // 8
@@ -479,6 +482,8 @@ def test_detect_writes_every_frames_corners(tmp_path):
     doc = json.loads(out.read_text())
     assert doc["units"] == "px" and doc["dictionary"] == "DICT_6X6_250" and len(doc["frames"]) == 4
     assert doc["provenance"]["command"][:2] == ["ram", "detect"]
+    # the photos' markers, 3 px a module, give too few edges to measure a mask: none is modelled, and it says so
+    assert not doc["sharpening"]["modelled"] and doc["sharpening"]["edges"] < 40
     m = doc["frames"][1]["markers"]
     assert len(m) >= 15
     for v in m.values():

@@ -20,6 +20,10 @@ stripe's midline is not the midpoint of its edges' images: 0.07 px at 45 degrees
 simulated webcam, phone, filmic and random camera profiles: corners 0.03-0.05 px RMS, perimeter within
 30 ppm, where the outer-edge fit is 0.3-0.7 px and -3000 to -7800 ppm (``bench/bench_corners.py``).
 
+What a camera does to every edge alike is measured from the video's first frames and put into the edge
+model rather than undone on the pixels: its pixel sites' blurs (``site_blur``) and its unsharp mask
+(``sharpening``).
+
 Pixel selection is done in marker coordinates through the current H (``edge_groups``): half a module
 each side of every edge (a symmetric window: the blurred step is not the exact pixel-integrated profile, and
 an asymmetric window turns that mismatch into a bias), outer edges away from the marker's corners, inner
@@ -47,6 +51,7 @@ from mapper.camera.rays import LazyRays, RayMap
 from mapper.detection import edge_groups, edgefit_kernel, marker_kernel, refine_kernel
 
 if TYPE_CHECKING:
+    from mapper.detection.sharpening import Sharpening
     from mapper.detection.site_blur import SiteBlur
     from mapper.detection.tone_curve import ToneCurveFit
 
@@ -161,6 +166,8 @@ class EdgeRefiner:
                                           # measured, every site blurs alike
     tone: "ToneCurveFit | None" = None    # the camera's tone curve (``tone_curve``), undone before the fit
                                           # where modelled; None: not measured, grey levels taken as linear
+    sharpening: "Sharpening | None" = None  # the camera's unsharp mask (``sharpening``), in the edge model
+                                            # where modelled; None: not measured, edges taken as unsharpened
     keep_corner_cov: bool = False         # detections keep each marker's joint 8 x 8 corner covariance (ram
                                           # detect writes it; mapping does not need the 18 MB at 10000 frames)
 
@@ -237,11 +244,12 @@ class EdgeRefiner:
 
     def measure(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, *,
                 predicted: bool = False, site_var: np.ndarray | None = None,
-                lut: np.ndarray | None = None) -> Refinement:
+                lut: np.ndarray | None = None, usm: np.ndarray | None = None) -> Refinement:
         """``refine`` with each corner's covariance, each side's tone bias and why a marker was not refined.
         ``site_var``: the pixel sites' blur variances (N_BLUR,3) to use instead of the camera's
         ``site_blur``, or an empty (0,3) array to fit each site's blur per edge (``site_blur.estimate``);
-        ``lut``: grey level -> fitted level to use instead of the camera's ``tone`` (empty: none)."""
+        ``lut``: grey level -> fitted level to use instead of the camera's ``tone`` (empty: none); ``usm``:
+        (amount, sigma^2 px^2) of an unsharp mask to model instead of the camera's ``sharpening``."""
         corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
         n = len(corners)
         m = self.dictionary.modules
@@ -282,8 +290,8 @@ class EdgeRefiner:
             bias, chi2, cov, passes = refine_kernel.refine_frame(
                 self.rays.x, self.rays.y, np.ascontiguousarray(gray), *self._lut(lut, gray), fx, Hs, boxes,
                 self.outlines(Hs, fx, m), bank, which, mods, ok, params, self.tone_invariant,
-                self._site_var(site_var), caps, SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0,
-                priors, site_pixels, edge_rss)
+                self._site_var(site_var), self._usm(usm), caps, SETTLE_PX, ACCEPT_PX,
+                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels, edge_rss)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:
@@ -314,6 +322,14 @@ class EdgeRefiner:
         from mapper.detection.tone_curve import weights_of     # tone_curve imports this module
 
         return np.ascontiguousarray(given, float), weights_of(given)
+
+    def _usm(self, given: np.ndarray | None) -> np.ndarray:
+        """The edge model's unsharp mask (amount, sigma^2 px^2): ``given``, else the camera's; (0, 0): none."""
+        if given is not None:
+            return np.ascontiguousarray(given, float)
+        if self.sharpening is None or not self.sharpening.modelled:
+            return np.zeros(2)
+        return np.array([self.sharpening.amount, self.sharpening.sigma_px ** 2])
 
     def _site_var(self, given: np.ndarray | None) -> np.ndarray:
         """The edge fit's blur classes: ``given``, else the camera's (N_BLUR,3)."""

@@ -70,6 +70,7 @@ def run_detect(input_spec: str, camera_path: Path, dictionary: str, out: Path, *
         print(damaged, file=sys.stderr, flush=True)
     doc = detections_json(dets, d.file_name, camera_path)
     if refiner is not None:
+        doc["sharpening"] = refiner.sharpening.as_json()
         doc["pixel_site_blur"] = refiner.site_blur.as_json()
     with staged_file(out) as tmp:
         tmp.write_text(json.dumps(doc, separators=(",", ":")) + "\n")

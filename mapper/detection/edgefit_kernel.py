@@ -6,6 +6,8 @@ Edge model: parameters (theta, rho, a, b, log sigma, three more log sigmas), int
 to the white side, sigma_c the blur of the pixel's site c in a 2 x 2 colour mosaic
 (``edge_groups.blur_class``): tied to the camera's site variances as sigma_c^2 = sigma^2 + n' V_c n
 (``site_blur``; V_c = 0 for a camera not measured), or free, one log sigma per site, for measuring V_c.
+Through a camera's unsharp mask of amount k and blur s (``sharpening``) the step is (1 + k) Phi(u / sigma_c)
+- k Phi(u / sqrt(sigma_c^2 + s^2)): a Gaussian mask on a straight edge acts along its normal alone.
 Why compiled: a frame holds a dozen markers of ten to twenty edges, fitted by a handful of iterations over a
 few hundred pixels each; in numpy each step is dozens of small array operations whose overhead, not
 arithmetic, sets the time. ``tests/oracles.py`` holds the numpy version these are tested against.
@@ -62,10 +64,11 @@ def phi_Phi(z):
 
 
 @njit(fastmath=True, error_model="numpy", deps=(edge_groups,))
-def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
+def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var, usm):
     """Cost of edge parameters q (theta, rho, a, b, log sigma, then three more log sigmas) over one group's
     pixels, those of blur class c at st[c]..st[c]+ct[c], and the Gauss-Newton normal equations (A, g)
-    there. Model: a + b Phi((cos theta x + sin theta y - rho) / sigma_c). With ``blur_var`` (N_BLUR,3) the
+    there. Model: a + b Phi((cos theta x + sin theta y - rho) / sigma_c), or with ``usm`` = (k, s^2) not zero
+    that step through an unsharp mask (module docstring; a second Phi a pixel). With ``blur_var`` (N_BLUR,3) the
     classes' blurs are tied: sigma_c^2 = sigma^2 + n' V_c n, V_c = [[Vxx, Vxy], [Vxy, Vyy]] from blur_var[c]
     and n the edge's normal, and q[5:] stay put; with an empty blur_var each class has its own sigma_c =
     exp(q[4 + c]). Each pixel's residual and Jacobian row are scaled by sw[i], the square root of its weight
@@ -77,6 +80,9 @@ def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
     c, s = math.cos(q[0]), math.sin(q[0])
     rho, a0, b0 = q[1], q[2], q[3]
     tied = blur_var.shape[0] == N_BLUR
+    usm_k, usm_v = usm[0], usm[1]
+    sharpened = usm_k != 0.0
+    k1 = 1.0 + usm_k
     sig2 = math.exp(2.0 * min(max(q[4], -6.0), 3.0))
     a00 = a01 = a02 = a03 = a11 = a12 = a13 = a22 = a23 = a33 = 0.0
     g0 = g1 = g2 = g3 = 0.0
@@ -95,21 +101,31 @@ def normal_equations(x, y, v, sw, st, ct, q, A, g, blur_var):
         else:
             sig, w4, col = math.exp(min(max(q[4 + k], -6.0), 3.0)), 1.0, 4 + k
         isig = 1.0 / sig
+        isig2 = 1.0 / math.sqrt(sig * sig + usm_v) if sharpened else isig   # the mask's blur on top of sigma_c
+        ratio = sig * sig * isig2 * isig2                   # d log sigma2 / d log sigma_c
         a04 = a14 = a24 = a34 = a44 = g4 = 0.0
         lo, hi = st[k], st[k] + ct[k]
         xk, yk, vk, wk = x[lo:hi], y[lo:hi], v[lo:hi], sw[lo:hi]
         for i in range(ct[k]):
-            z = (c * xk[i] + s * yk[i] - rho) * isig
+            u = c * xk[i] + s * yk[i] - rho
+            z = u * isig
             phi, Phi = phi_Phi(z)
+            prof, slope, spread = Phi, phi * isig, phi * z      # the step, d/du, -sigma_c d/d sigma_c
+            if sharpened:
+                z2 = u * isig2
+                phi2, Phi2 = phi_Phi(z2)
+                prof = k1 * Phi - usm_k * Phi2
+                slope = k1 * slope - usm_k * phi2 * isig2
+                spread = k1 * spread - usm_k * phi2 * z2 * ratio
             w = wk[i]
-            r = (a0 + b0 * Phi - vk[i]) * w
+            r = (a0 + b0 * prof - vk[i]) * w
             tot += r * r
-            gg = b0 * phi * isig * w
+            gg = b0 * slope * w
             j0 = gg * (-s * xk[i] + c * yk[i])
             j1 = -gg
             j2 = w
-            j3 = Phi * w
-            j4 = -b0 * phi * z * w4 * w
+            j3 = prof * w
+            j4 = -b0 * spread * w4 * w
             g0 += j0 * r
             g1 += j1 * r
             g2 += j2 * r
@@ -194,7 +210,7 @@ def settled(step):
 
 
 @njit(deps=(edge_groups,))
-def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var):
+def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var, usm):
     """Per edge group k: Levenberg-Marquardt from P[k] (NP parameters, updated in place), its pixels of
     blur class c at starts[k, c]..+counts[k, c], weighted by sw^2 (``normal_equations``). Each trial point
     is visited once, for its cost and its normal equations together (kept when the step is taken). Returns
@@ -211,7 +227,7 @@ def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var):
         st, ct = starts[k], counts[k]
         p[:] = P[k]
         lam = 1e-3
-        C = normal_equations(x, y, v, sw, st, ct, p, A, g, blur_var)
+        C = normal_equations(x, y, v, sw, st, ct, p, A, g, blur_var, usm)
         for _ in range(iterations):
             if not _damped_step(A, g, lam, L, step):
                 lam *= 10.0
@@ -220,7 +236,7 @@ def fit_edges(x, y, v, sw, starts, counts, P, iterations, A_out, blur_var):
                 break               # worth its pass over the pixels (5 % of the refinement)
             for a in range(NP):
                 q[a] = p[a] + step[a]
-            Cn = normal_equations(x, y, v, sw, st, ct, q, An, gn, blur_var)
+            Cn = normal_equations(x, y, v, sw, st, ct, q, An, gn, blur_var, usm)
             if Cn < C:
                 p[:] = q
                 C = Cn

@@ -34,13 +34,13 @@ def _image_line(Hinv, side, k, m):
 
 
 @njit(deps=DEPS)
-def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, prior, max_pixels,
-                  lut, wlut):
+def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, usm, prior,
+                  max_pixels, lut, wlut):
     """One marker, one pass over its candidate pixels (cX, cY, cV, the first nc): classify them through the
     marker's ``group_table`` and H, fit the edges (at most ``max_pixels`` each), check them, solve H and the
     tone bias. cV are grey levels; lut, wlut (256,): the level each is fitted as and the square root of its
     weight (a tone curve undone: ``tone_curve``; empty: the grey level, weight 1). params: (min_pixels, reject,
-    max_chi2, level_tolerance); blur_var: the blur classes' variances
+    max_chi2, level_tolerance); blur_var: the blur classes' variances and usm (2,): the camera's unsharp mask
     (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
     before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, the corners' covariance (8,8), the
     groups' (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
@@ -103,7 +103,7 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
             P[t, 2] = lo[t]
             P[t, 3] = hi[t] - lo[t]
     AA = np.zeros((ng, NP, NP))
-    C = fit_edges(X, Y, V, SW, st4, ct4, P, 6, AA, blur_var)
+    C = fit_edges(X, Y, V, SW, st4, ct4, P, 6, AA, blur_var, usm)
     levels_out = np.full((G, NP - 2), np.nan)
     pixels_out = np.zeros((G, N_BLUR), np.int64)
     cost_out = np.zeros(G)
@@ -153,7 +153,7 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
 
 @njit(deps=DEPS)
 def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant,
-                 blur_var, caps, settle, accept, settle_first, priors, site_pixels, edge_rss):
+                 blur_var, usm, caps, settle, accept, settle_first, priors, site_pixels, edge_rss):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
     the windows close), until the corners move less than ``settle`` px or twice their own standard
@@ -164,8 +164,8 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
     lut, wlut: as in ``refine_marker``. Hs (n,3,3) start and result; boxes (n,4) and polys (n,P,2) where
     each marker's candidates may lie (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide
     tables' group areas (K,G) in module^2, to thin the candidates of big edges): the refiner's tables of
-    every marker id it has seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var as in
-    ``refine_marker``;
+    every marker id it has seen; which (n,) each marker's row in them; ok (n,) in and out; blur_var and usm as
+    in ``refine_marker``;
     priors (n,G,NP-2) each marker's edge levels and log blurs to start from (NaN: none; a tracked marker's
     from the frame before), and its result; site_pixels (n,G,N_BLUR) and edge_rss (n,G) out: each edge's
     pixels of each blur class and its fit's sum of squared residuals in the last pass. Returns (bias (n,4)
@@ -196,8 +196,8 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
         noise = 0.0
         prior = priors[i].copy()
         for p in range(caps.shape[0]):
-            res = refine_marker(cX, cY, cV, cQ, nc, H, tables[w], m, mods[i], params, tone_invariant, blur_var, prior,
-                                caps[p], lut, wlut)
+            res = refine_marker(cX, cY, cV, cQ, nc, H, tables[w], m, mods[i], params, tone_invariant, blur_var, usm,
+                                prior, caps[p], lut, wlut)
             passes[i] = p + 1
             if not res[0]:
                 moved = np.inf

@@ -168,16 +168,20 @@ def primed(refiner, frames: Iterable[tuple[int, np.ndarray]],
            tone: bool = False) -> Iterator[tuple[int, np.ndarray]]:
     """``frames`` (k, grey) unchanged, once the camera's processing is measured from the first
     SAMPLE_FRAMES of them (markers found by ``detect``: grey -> (ids, corners (n,4,2) px)): with ``tone``
-    its tone curve first (``tone_curve``), then, through it, its pixel sites' blur; what the refiner has
-    already it keeps."""
+    its tone curve first (``tone_curve``), then its sharpening (``sharpening``), then, through both, its
+    pixel sites' blur; what the refiner has already it keeps."""
+    from mapper.detection import sharpening
+
     want_tone = tone and refiner.tone is None
-    if refiner.site_blur is not None and not want_tone:
+    if refiner.site_blur is not None and refiner.sharpening is not None and not want_tone:
         return iter(frames)
     it = iter(frames)
     head = list(itertools.islice(it, SAMPLE_FRAMES))
     samples = [(g, *detect(g)) for _, g in head]
     if want_tone:
         refiner.tone = tone_curve.estimate(refiner, samples)
+    if refiner.sharpening is None:
+        refiner.sharpening = sharpening.estimate(refiner, samples)
     if refiner.site_blur is None:
         refiner.site_blur = estimate(refiner, samples)
     return itertools.chain(head, it)

@@ -83,6 +83,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
     if not quiet:
         print(describe_account(detected), file=sys.stderr, flush=True)
         if refiner is not None:
+            print(refiner.sharpening.describe(), file=sys.stderr, flush=True)
             print(refiner.site_blur.describe(), file=sys.stderr, flush=True)
     if verbose:
         print(f"bundle adjustment of {sum(len(x.ids) for x in dets)} marker detections ...", file=sys.stderr,
@@ -134,6 +135,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
                   "(a misdetection, or a marker seen only at grazing views): film it from more directions",
                   file=sys.stderr, flush=True)
     if refiner is not None:
+        summary["sharpening"] = refiner.sharpening.as_json()
         summary["pixel_site_blur"] = refiner.site_blur.as_json()
     if design is not None:      # relative to the map's folder: the two usually move together (ram view reads it)
         summary["design"] = os.path.relpath(final_path(Path(design).resolve()),
