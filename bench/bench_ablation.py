@@ -108,7 +108,7 @@ def main() -> None:
     for name, (proc, quality) in variants(args.profile).items():
         sim.processing, sim._wb_gains = proc, np.ones(3)         # exact white balance: the step alone
         errs: dict[tuple[int, int], list] = {}
-        ref.site_blur = None
+        ref.site_blur = ref.sharpening = None                    # each step's camera measured afresh
         if not args.no_site_blur:                                # measured from the first frames, as ram does
             def found(gray):
                 fd = detect_one(0, gray, det, None, None)

@@ -43,9 +43,9 @@ SETS = {
     "OpenCV tutorial photos": dict(path=DATA / "opencv_aruco_calibration", board=(5, 7, 40.0, 20.0, "DICT_6X6_250"),
                                    invert=False, flip=False),
 }
-METHODS = ("ours", "ours, tone curve undone", "ours, pixel sites alike", "ours, outer edges only", "OpenCV SUBPIX",
-           "OpenCV APRILTAG", "OpenCV CONTOUR")
-OURS = 4                  # the first four methods are our refiner's
+METHODS = ("ours", "ours, no unsharp mask", "ours, tone curve undone", "ours, pixel sites alike",
+           "ours, outer edges only", "OpenCV SUBPIX", "OpenCV APRILTAG", "OpenCV CONTOUR")
+OURS = 5                  # the first five methods are our refiner's
 
 
 def _opencv_corners(gray, d, method: str):
@@ -68,6 +68,7 @@ def study(name: str, spec: dict) -> dict:
     from mapper.calibration.calibrate import calibrate_views, detect_views, predicted_marker_corners
     from mapper.detection import site_blur
     from mapper.detection.corners import EdgeRefiner
+    from mapper.detection.sharpening import Sharpening
     from mapper.detection.video import open_video
 
     board = BoardConfig(*spec["board"]).validate()
@@ -76,7 +77,8 @@ def study(name: str, spec: dict) -> dict:
     views, _ = detect_views(src, board, invert=spec["invert"], flip=spec["flip"], progress=False)
     cam = calibrate_views(views, board, src.size).camera
     fx = cam.K[0, 0]
-    refiners = {"ours": EdgeRefiner.for_camera(cam, d), "ours, tone curve undone": EdgeRefiner.for_camera(cam, d),
+    refiners = {"ours": EdgeRefiner.for_camera(cam, d), "ours, no unsharp mask": EdgeRefiner.for_camera(cam, d),
+                "ours, tone curve undone": EdgeRefiner.for_camera(cam, d),
                 "ours, pixel sites alike": EdgeRefiner.for_camera(cam, d),
                 "ours, outer edges only": EdgeRefiner.for_camera(cam, d, tone_invariant=False)}
     by_view = {v.frame: v for v in views}
@@ -97,8 +99,10 @@ def study(name: str, spec: dict) -> dict:
         ids = np.array(sorted(sub), int)
         return ids, np.array([sub[i] for i in ids]).reshape(-1, 4, 2)
 
-    # the pixel sites' blur measured from the first frames, as the commands do
+    # the camera's sharpening and pixel sites' blur measured from the first frames, as the commands do
     site_blur.primed(refiners["ours"], frames(), subpix)
+    refiners["ours, no unsharp mask"].sharpening = Sharpening(0.0, 0.0, 0.0, 0, 0)     # kept by primed: none
+    site_blur.primed(refiners["ours, no unsharp mask"], frames(), subpix)
     site_blur.primed(refiners["ours, tone curve undone"], frames(), subpix, tone=True)   # ram estimate --tone-curve
     for k, gray in frames():
         predicted = predicted_marker_corners(by_view[k], board, cam)
@@ -122,6 +126,7 @@ def study(name: str, spec: dict) -> dict:
                 rows[m].append((perimeter_px(c) / perimeter_px(pred) - 1.0, side,
                                 float(np.sqrt(np.mean(np.sum((c - pred) ** 2, axis=1))))))
     out = {"frames": len(by_view), "camera_fx": float(fx), "site_blur": refiners["ours"].site_blur.as_json(),
+           "sharpening": refiners["ours"].sharpening.as_json(),
            "tone_curve": refiners["ours, tone curve undone"].tone.as_json()}
     for m, rr in rows.items():
         if len(rr) < 5:
@@ -141,7 +146,8 @@ def study(name: str, spec: dict) -> dict:
     return out
 
 
-MAP_METHODS = {"ours": dict(refine=True, predict=True), "OpenCV SUBPIX": dict(refine=False, detector_corners="subpix"),
+MAP_METHODS = {"ours": dict(refine=True, predict=True), "ours, no unsharp mask": dict(refine=True, predict=True),
+               "OpenCV SUBPIX": dict(refine=False, detector_corners="subpix"),
                "OpenCV APRILTAG": dict(refine=False, detector_corners="apriltag")}
 
 
@@ -166,7 +172,9 @@ def map_study(name: str, spec: dict) -> dict:
 
     from mapper.calibration.board import BoardConfig
     from mapper.calibration.calibrate import calibrate_views, detect_views
+    from mapper.detection.corners import EdgeRefiner
     from mapper.detection.detect import detect_all
+    from mapper.detection.sharpening import Sharpening
     from mapper.detection.video import open_video
     from mapper.sim.scoring import map_errors
     from mapper.solve.mapping import MapperConfig, build_map
@@ -182,7 +190,12 @@ def map_study(name: str, spec: dict) -> dict:
     truth = dict(board.markers())
     out = {}
     for method, kw in MAP_METHODS.items():
-        dets = detect_all(_Frames(frames, src.size), cam, board.dict_info, progress=False, valid_ids=set(truth), **kw)
+        refiner = None
+        if method == "ours, no unsharp mask":
+            refiner = EdgeRefiner.for_camera(cam, board.dict_info)
+            refiner.sharpening = Sharpening(0.0, 0.0, 0.0, 0, 0)
+        dets = detect_all(_Frames(frames, src.size), cam, board.dict_info, progress=False, valid_ids=set(truth),
+                          refiner=refiner, **kw)
         r = build_map(dets, cam, MapperConfig(marker_m=board.marker_mm / 1000, intrinsics="fixed",
                                               use_refined_corners=kw["refine"]))
         e = map_errors(r.marker_map(board.dictionary, board.marker_mm / 1000), truth)
