@@ -309,6 +309,17 @@ class EdgeRefiner:
                           np.where(ok, chi2, 0.0), passes, reason, mods, priors[..., 2:],
                           np.where(ok[:, None, None], site_pixels, 0), np.where(ok[:, None], edge_rss, 0.0), cov)
 
+    def measure_each(self, calls) -> list[Refinement]:
+        """``measure`` of each (gray, ids, corners, keywords) of ``calls``, in order, on every core (the compiled
+        refinement releases the GIL; the caches are shared under the refiner's lock): the trial fits by which
+        ``site_blur`` and ``sharpening`` measure a camera from a video's first frames."""
+        import os
+        from concurrent.futures import ThreadPoolExecutor
+
+        calls = list(calls)
+        with ThreadPoolExecutor(max_workers=max(1, min(len(calls), os.cpu_count() or 1, 8))) as pool:
+            return list(pool.map(lambda c: self.measure(*c[:3], **c[3]), calls))
+
     def _lut(self, given: np.ndarray | None, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The tone curve's tables for the kernel, (level, sqrt weight) of each grey level: ``given`` (the
         levels; weights from its slope), else the camera's; empty (none) unless the image is 8-bit."""

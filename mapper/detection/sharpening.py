@@ -29,8 +29,6 @@ whose sharpening no mask of the grid resembles.
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,25 +86,17 @@ def estimate(refiner, samples) -> Sharpening:
     flat = np.zeros((N_BLUR, 3))             # the sites alike: their own blurs are measured after this
 
     def rss_of(masks):
-        """Each mask's (amount, sigma) refinements of every sample, on every core (the kernel releases the
-        GIL)."""
-        jobs = [(k, s, i) for k, s in masks for i in range(frames)]
-
-        def one(job):
-            k, s, i = job
-            g, ids, c = samples[i]
-            return refiner.measure(g, ids, c, site_var=flat, usm=np.array([k, s * s]))
-        with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8))) as pool:
-            out = list(pool.map(one, jobs))
+        """Each mask's (amount, sigma) refinements of every sample."""
+        out = refiner.measure_each((*samples[i], {"site_var": flat, "usm": np.array([k, s * s])})
+                                   for k, s in masks for i in range(frames))
         return [out[j * frames:(j + 1) * frames] for j in range(len(masks))]
 
     masks = [(0.0, 1.0)] + [(k, s) for s in SIGMAS_PX for k in AMOUNTS]
     runs = rss_of(masks)
     both = [np.logical_and.reduce([r[i].ok for r in runs]) for i in range(frames)]
     edges = int(sum((runs[0][i].edge_rss[both[i]] > 0).sum() for i in range(frames)))
-    none = Sharpening(0.0, 0.0, 0.0, edges, frames)
     if edges < MIN_EDGES:
-        return none
+        return Sharpening(0.0, 0.0, 0.0, edges, frames)
 
     def total(run):
         return sum(float(run[i].edge_rss[both[i]].sum()) for i in range(frames))

@@ -109,7 +109,8 @@ def estimate(refiner, samples: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray
     m = refiner.dictionary.modules
     samples = [s for s in samples if len(s[1])]
     rows, targets, frames = [], [], len(samples)
-    for r in _measure_all(refiner, samples, np.zeros((0, 3))):
+    # each sample fitted with a free blur per site (the frames are refined up to three times in all)
+    for r in refiner.measure_each((*s, {"site_var": np.zeros((0, 3))}) for s in samples):
         for i in np.flatnonzero(r.ok):
             cu = undistort_pixels(refiner.camera, r.corners[i])
             for g in range(4 * (m - 1)):
@@ -147,20 +148,10 @@ def _fit_gain(refiner, samples, V: np.ndarray) -> float:
     """How much better the samples' edges fit with V modelled than with the sites alike: 1 - the ratio of
     their sums of squared residuals, over the markers refined both ways (simulated webcam 0.25, phone 0.09,
     filmic 0.009)."""
-    rs = [_measure_all(refiner, samples, var) for var in (V, np.zeros_like(V))]
+    rs = [refiner.measure_each((*s, {"site_var": var}) for s in samples) for var in (V, np.zeros_like(V))]
     both = [a.ok & b.ok for a, b in zip(*rs)]                  # the markers refined either way
     rss = [sum(float(r.edge_rss[k].sum()) for r, k in zip(x, both)) for x in rs]
     return 1.0 - rss[0] / rss[1] if rss[1] > 0 else 0.0
-
-
-def _measure_all(refiner, samples, site_var: np.ndarray) -> list:
-    """The refiner's ``measure`` of every sample (gray, ids, corners) with ``site_var``, on every core (the
-    compiled refinement releases the GIL): the measurement's frames are refined up to three times."""
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=max(1, min(len(samples), os.cpu_count() or 1, 8))) as pool:
-        return list(pool.map(lambda s: refiner.measure(*s, site_var=site_var), samples))
 
 
 def primed(refiner, frames: Iterable[tuple[int, np.ndarray]],
