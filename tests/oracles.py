@@ -126,13 +126,15 @@ def fit_edges(x, y, v, cls, starts, counts, P, iterations, blur_var, sw=None, us
     return P, costs
 
 
-def line_residuals(q, nrm, cen, sd_d, sd_t, gside, gk, m) -> np.ndarray:
-    """``homography_kernel.line_residuals`` for every line, each side with an inner edge having its own bias."""
+def line_residuals(q, nrm, cen, sd_d, sd_t, gside, gk, m, borrow_sd=0.0) -> np.ndarray:
+    """``homography_kernel.line_residuals`` for every line, each side with an inner edge having its own bias;
+    a side without one the mean of theirs, or (borrow_sd > 0) its own tied to that mean by a residual."""
     H = np.append(q[:8], 1.0).reshape(3, 3)
     Hi = np.linalg.inv(H)
     has_inner = np.zeros(4, bool)
     has_inner[gside[gk > 0]] = True
     dmean = q[8:][has_inner].mean() if has_inner.any() else 0.0
+    own = borrow_sd > 0 and has_inner.any()
     out = []
     for g in range(len(nrm)):
         s, k = gside[g], gk[g]
@@ -140,9 +142,11 @@ def line_residuals(q, nrm, cen, sd_d, sd_t, gside, gk, m) -> np.ndarray:
         L = -L if k == 0 else L
         l = Hi.T @ L
         nn = np.hypot(l[0], l[1])
-        d = q[8 + s] if has_inner[s] else dmean
+        d = q[8 + s] if (has_inner[s] or own) else dmean
         out.append(((l[0] * cen[g, 0] + l[1] * cen[g, 1] + l[2]) / nn + d) / sd_d[g])
         out.append((nrm[g, 0] * l[1] - nrm[g, 1] * l[0]) / nn / sd_t[g])
+    if own:
+        out += [(q[8 + s] - dmean) / borrow_sd for s in range(4) if not has_inner[s]]
     return np.array(out)
 
 

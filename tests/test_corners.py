@@ -109,46 +109,72 @@ def test_pixel_site_blur_is_measured_and_taken_off_the_corners():
     assert abs(lin1 - lin0) < 0.05 * lin0, (lin0, lin1)
 
 
-def test_a_real_webcams_small_markers_are_refined_and_lie_nearer_the_board_than_opencvs():
-    """caliscope's cam 2 (a real 720p webcam, H.264, markers of 3-5 px modules): at least 80 % of the markers
-    OpenCV finds are refined (64 % when an outer edge whose contrast its fit could not tell, 80 +- 60 against
-    the others' 75 +- 2, refused the marker), and the refined corners lie nearer the board's saddle points'
-    prediction than OpenCV's corners of the same markers (0.39 px RMS against SUBPIX 0.96, APRILTAG 0.74)."""
+def _against_the_board(source: Path, board_spec: tuple, invert: bool) -> tuple[int, int, float, float]:
+    """A real video or photo set of a ChArUco board, refined as the commands do (the camera's sharpening and
+    pixel sites' blur measured from the first frames first) from OpenCV SUBPIX's corners: (markers OpenCV
+    finds, markers refined, RMS px of the refined corners from the board's saddle points' prediction, RMS
+    px of OpenCV's corners of the same markers from it), over the frames showing 12 board markers or more."""
     import cv2
 
     from mapper.calibration.board import BoardConfig
     from mapper.calibration.calibrate import calibrate_views, detect_views, predicted_marker_corners
     from mapper.detection.video import open_video
 
-    data = Path(__file__).parent / "data" / "caliscope"
-    board = BoardConfig(4, 5, 54.0, 40.5, "DICT_4X4_1000").validate()
-    src = open_video(data / "cam_2.mp4")
-    views = {v.frame: v for v in detect_views(src, board, invert=True, progress=False)[0]}
+    board = BoardConfig(*board_spec).validate()
+    src = open_video(source)
+    views = {v.frame: v for v in detect_views(src, board, invert=invert, progress=False)[0]}
     cam = calibrate_views(list(views.values()), board, src.size).camera
     ref = EdgeRefiner.for_camera(cam, board.dict_info)
     p = cv2.aruco.DetectorParameters()
     p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     det = cv2.aruco.ArucoDetector(board.dict_info.cv_dictionary(), p)
-    n = 0
-    ours, opencv = [], []
-    for k, gray in src:
-        if k not in views or len(views[k].ids) < 12:
-            continue
-        gray = 255 - gray                       # printed white on black
-        predicted = predicted_marker_corners(views[k], board, cam)
+    frames = [(k, 255 - g if invert else g) for k, g in src if k in views and len(views[k].ids) >= 12]
+
+    def found(gray):
         c, ids, _ = det.detectMarkers(gray)
-        keep = [j for j, i in enumerate(ids.ravel()) if int(i) in predicted]
-        ids, c = ids.ravel()[keep], np.array([c[j].reshape(4, 2) for j in keep], float)
+        return ids.ravel(), np.array([x.reshape(4, 2) for x in c], float)
+
+    n, ours, opencv = 0, [], []
+    for k, gray in sb.primed(ref, frames, found):
+        predicted = predicted_marker_corners(views[k], board, cam)
+        ids, c = found(gray)
+        keep = [j for j, i in enumerate(ids) if int(i) in predicted]
+        ids, c = ids[keep], c[keep]
         r = ref.measure(gray, ids, c)
         n += len(ids)
         for j, i in enumerate(ids):
             if r.ok[j]:
                 ours.append(r.corners[j] - predicted[int(i)])
                 opencv.append(c[j] - predicted[int(i)])
-    assert n > 200
-    assert len(ours) >= 0.8 * n
     rms = [float(np.sqrt(np.mean(np.sum(np.concatenate(e) ** 2, axis=1)))) for e in (ours, opencv)]
-    assert rms[0] < 0.5 and rms[0] < 0.5 * rms[1], rms
+    return n, len(ours), rms[0], rms[1]
+
+
+def test_a_real_webcams_small_markers_are_refined_and_lie_nearer_the_board_than_opencvs():
+    """caliscope's cam 2 (a real 720p webcam, H.264, markers of 3-5 px modules): at least 85 % of the markers
+    OpenCV finds are refined (256 of 280, bench_real.py; 64 % when an outer edge whose contrast its fit could
+    not tell, 80 +- 60 against the others' 75 +- 2, refused the marker), and the refined corners lie nearer
+    the board's saddle points' prediction than OpenCV's corners of the same markers (0.31 px RMS against
+    SUBPIX 0.96, APRILTAG 0.74)."""
+    data = Path(__file__).parent / "data" / "caliscope"
+    n, refined, ours, opencv = _against_the_board(data / "cam_2.mp4", (4, 5, 54.0, 40.5, "DICT_4X4_1000"),
+                                                  True)
+    assert n > 200
+    assert refined >= 0.85 * n, (refined, n)
+    assert ours < 0.4 and ours < 0.5 * opencv, (ours, opencv)
+
+
+def test_the_tutorial_photos_tiny_markers_refined_only_where_they_settle():
+    """OpenCV's ChArUco tutorial photos (3-4 px modules): the refined corners lie within 0.5 px RMS of the
+    board's prediction, nearer than OpenCV's of the same markers (0.42 against 0.80 px on 34 of 68 markers,
+    bench_real.py). 0.56 px on 37 markers while a marker whose last pass still moved its corners by more
+    than a detector's noise was kept whenever its own noise allowed the move (grazing and tiny markers
+    reporting 0.2-0.35 px moved 1-2 px off); 0.49 px on 27 while an inner edge whose fit failed still counted
+    as its side's and left that side's bias free."""
+    data = Path(__file__).parent / "data" / "opencv_aruco_calibration"
+    n, refined, ours, opencv = _against_the_board(data, (5, 7, 40.0, 20.0, "DICT_6X6_250"), False)
+    assert n >= 60 and refined >= 30, (n, refined)
+    assert ours < 0.5 and ours < 0.6 * opencv, (ours, opencv)
 
 
 @pytest.mark.slow

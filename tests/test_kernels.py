@@ -152,7 +152,8 @@ def test_homography_solve_matches_least_squares(rng):
     sd_d, sd_t = np.full(10, 0.02), np.full(10, 1e-3)
     H0 = H.copy()
     H0[:2, 2] += [0.5, -0.3]
-    Hk, bk, used, chi2, _ = homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H0, 20, 1e9)
+    Hk, bk, used, chi2, _ = homography_solve(nrm, cen, sd_d, sd_t, np.ones(10, bool), gside, gk, m, H0, 20,
+                                             1e9, 0.0)
     q0 = np.r_[H0.ravel()[:8], np.zeros(4)]
     sol = least_squares(oracles.line_residuals, q0, args=(nrm, cen, sd_d, sd_t, gside, gk, m), xtol=1e-14,
                         ftol=1e-14, gtol=1e-14, x_scale="jac")
@@ -160,6 +161,31 @@ def test_homography_solve_matches_least_squares(rng):
     np.testing.assert_allclose(bk, sol.x[8:], atol=1e-6)
     np.testing.assert_allclose(bk, bias, atol=0.05)      # the bias recovered, to the noise
     assert used.all()
+
+    # a side whose inner lines all failed their fits (here: 3 px off) borrows the other sides' mean bias, and
+    # the failed lines move nothing (counted as inner edges, they left that side's bias free); borrowed to
+    # within 0.05 px, that side's corners are less certain across it, by about that, than with the mean exact
+    from mapper.detection.homography_kernel import corner_covariance
+
+    good = ~((gside == 2) & (gk > 0))
+    cen_bad = cen.copy()
+    cen_bad[~good] += 3.0 * nrm[~good]
+    var_across = []
+    for borrow_sd in (0.0, 0.05):
+        Hb, bb, used_b, _, JtJ = homography_solve(nrm, cen_bad, sd_d, sd_t, good, gside, gk, m, H0, 20, 1e9,
+                                                  borrow_sd)
+        sol = least_squares(oracles.line_residuals, q0, args=(nrm[good], cen[good], sd_d[good], sd_t[good],
+                            gside[good], gk[good], m, borrow_sd), xtol=1e-14, ftol=1e-14, gtol=1e-14,
+                            x_scale="jac")
+        np.testing.assert_allclose(Hb.ravel()[:8], sol.x[:8], rtol=1e-6, atol=1e-8)
+        assert not used_b[~good].any()
+        cov = corner_covariance(Hb, JtJ, 1.0, m)
+        n2 = nrm[(gside == 2) & (gk == 0)][0]           # side 2 runs from corner 2 to corner 3
+        var_across.append(float(n2 @ cov[4:6, 4:6] @ n2))
+        if borrow_sd > 0:                                # the borrowed bias is that side's own parameter now
+            np.testing.assert_allclose(bb, sol.x[8:], atol=1e-6)
+            assert bb[2] == pytest.approx(np.mean(bb[[0, 1, 3]]), abs=3 * borrow_sd)
+    assert 0.5 < (var_across[1] - var_across[0]) / 0.05 ** 2 < 1.2, var_across
 
 
 def test_levels_kernel_is_the_sorted_quantile(rng):

@@ -16,7 +16,9 @@ edges, where a white data cell meets the border or a deeper run of black cells e
 fitted edge is modelled as the image, under the marker's homography H, of its known line in the marker,
 moved towards black by a bias d_s per side. Edges facing both ways separate H from d_s, so H, and the
 corners H (0,0), H (m,0), H (m,m), H (0,m), come out unbiased, with perspective exact (the image of a
-stripe's midline is not the midpoint of its edges' images: 0.07 px at 45 degrees and 0.5 m). Measured on
+stripe's midline is not the midpoint of its edges' images: 0.07 px at 45 degrees and 0.5 m). A side with no
+inner edge that fits (none in its code, or none whose fit passed) borrows the other sides' mean bias, to
+within their measured spread (SIDE_BIAS_SPREAD_PX3), which its corners' covariance carries. Measured on
 simulated webcam, phone, filmic and random camera profiles: corners 0.03-0.05 px RMS, perimeter within
 30 ppm, where the outer-edge fit is 0.3-0.7 px and -3000 to -7800 ppm (``bench/bench_corners.py``).
 
@@ -65,6 +67,11 @@ MAX_PIXELS_PER_EDGE = 300    # bigger edges use every n-th pixel along the edge 
 COARSE_PIXELS_PER_EDGE = 100  # the first pass, which only has to bring the windows close
 WIDE_MODULES = 0.25          # candidates for the passes: windows this much wider than the fits'
 REJECT_SIGMAS = 4.0          # an inner edge this far from the homography's line is dropped
+SIDE_BIAS_SPREAD_PX3 = 0.5   # the sides' tone biases differ by about this over the squared module (px):
+                             # a side with no inner edge borrows the others' mean to within it (station
+                             # videos, each side's bias averaged over 30 frames: 0.002-0.012 px between
+                             # sides at modules over 6 px, 0.02-0.08 px under 4 px on five processed
+                             # cameras, 0.001-0.007 px on the linear sensor)
 MAX_CHI2 = 9.0               # the marker's edges disagree with one homography: not refined
 LEVEL_TOLERANCE = 0.6        # edges whose ink or paper level is off the outer edges' by this share of the contrast
                              # (real light varies across a marker: 0.35 refused half the markers of real webcams)
@@ -73,7 +80,8 @@ SETTLE_PX = 0.15             # refine again while the corners move more than thi
                              # move is 0.085 px median, and stopping there (81 % of markers, not 27 % at 0.05 px)
                              # left the corners 0.012 px RMS and 1 ppm of perimeter from converged, the six
                              # profiles' maps within noise, and cut refinement from 8.7 to 7.1 ms a frame
-ACCEPT_PX = 0.15             # a marker whose last pass still moved this much is not refined
+ACCEPT_PX = 0.15             # a marker whose last pass still moved this much is not refined (unless within
+                             # four times its own noise, and under DETECTOR_NOISE_FLOOR_PX)
 SETTLE_PREDICTED_PX = 0.15   # predicted corners: one pass when it moves them less than this
 MAX_PASSES = 4
 MAX_MOVE_MODULES = 1.0     # a refinement this far from where it started has latched onto something else
@@ -278,7 +286,8 @@ class EdgeRefiner:
         if ok.any():
             self.rays.ensure(boxes[ok])
             bank, which = self._bank(ids)
-            params = np.array([MIN_PIXELS_PER_EDGE, REJECT_SIGMAS, MAX_CHI2, LEVEL_TOLERANCE])
+            params = np.array([MIN_PIXELS_PER_EDGE, REJECT_SIGMAS, MAX_CHI2, LEVEL_TOLERANCE,
+                               SIDE_BIAS_SPREAD_PX3])
             first = [] if predicted else [COARSE_PIXELS_PER_EDGE]
             caps = np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)
             # a tracked marker's edges look as they did a frame ago: its levels and blur start the fit there
@@ -291,7 +300,8 @@ class EdgeRefiner:
                 self.rays.x, self.rays.y, np.ascontiguousarray(gray), *self._lut(lut, gray), fx, Hs, boxes,
                 self.outlines(Hs, fx, m), bank, which, mods, ok, params, self.tone_invariant,
                 self._site_var(site_var), self._usm(usm), caps, SETTLE_PX, ACCEPT_PX,
-                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels, edge_rss)
+                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels, edge_rss,
+                DETECTOR_NOISE_FLOOR_PX)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:

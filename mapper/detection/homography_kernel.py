@@ -5,7 +5,7 @@ bias; ``tests/test_kernels.py`` checks the solve against scipy's least squares).
 Each fitted line (normal towards white, the centroid of its pixels, the standard deviations of its distance
 there and of its angle) must be the image under H of its marker line (``edge_groups.marker_line``), moved
 towards black by its side's bias: a Gauss-Newton over H's 8 parameters and 4 biases, residuals normalised
-by each line's own precision.
+by each line's own precision; a side without an inner line has its bias tied to the other sides' mean.
 """
 
 from __future__ import annotations
@@ -33,10 +33,12 @@ def _H_of(q):
 
 
 @njit(deps=DEPS)
-def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, out):
+def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, borrow_sd, out):
     """Normalised residuals of fitted lines against the marker lines imaged by H = H(q[:8]) and moved by the
     tone bias q[8 + side] towards the dark side: per used group, its centroid's distance and its angle.
-    A side without an inner edge takes the mean bias of the sides with one. Returns the count written."""
+    A side without an inner edge borrows the mean bias of the sides with one: as its own bias, tied to that
+    mean with standard deviation borrow_sd px (one more residual; 0: the mean itself, known exactly).
+    Returns the count written."""
     Hi = inv3(_H_of(q))
     dmean = 0.0
     cnt = 0.0
@@ -45,6 +47,7 @@ def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, out):
             dmean += q[8 + t]
             cnt += 1.0
     dmean = dmean / cnt if cnt > 0 else 0.0
+    own = borrow_sd > 0.0 and cnt > 0
     n = 0
     for g in range(nrm.shape[0]):
         if not use[g]:
@@ -55,27 +58,36 @@ def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, out):
         l1 = Hi[0, 1] * L0 + Hi[1, 1] * L1 + Hi[2, 1] * L2
         l2 = Hi[0, 2] * L0 + Hi[1, 2] * L1 + Hi[2, 2] * L2
         nn = math.sqrt(l0 * l0 + l1 * l1)
-        d = q[8 + s] if has_inner[s] > 0 else dmean
+        d = q[8 + s] if (has_inner[s] > 0 or own) else dmean
         out[n] = ((l0 * cen[g, 0] + l1 * cen[g, 1] + l2) / nn + d) / sd_d[g]
         out[n + 1] = (nrm[g, 0] * l1 - nrm[g, 1] * l0) / nn / sd_t[g]
         n += 2
+    if own:
+        for t in range(4):
+            if has_inner[t] == 0:
+                out[n] = (q[8 + t] - dmean) / borrow_sd
+                n += 1
     return n
 
 
 @njit(deps=DEPS)
-def homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H0, iterations, reject):
+def homography_solve(nrm, cen, sd_d, sd_t, good, gside, gk, m, H0, iterations, reject, borrow_sd):
     """Gauss-Newton for H (8 parameters, marker modules -> undistorted px) and the tone bias of each side (4)
-    from the fitted lines; inner lines whose normalised residual exceeds ``reject`` are dropped one at a time
-    (worst first) and the solve repeated. Returns (H, bias (4,), used (G,), chi2 per residual, JtJ (12,12))."""
+    from the fitted lines whose fits were ``good``, a side without an inner edge borrowing the others' mean
+    bias to within ``borrow_sd`` px (``line_residuals``); inner lines whose normalised residual exceeds
+    ``reject`` are dropped one at a time (worst first) and the solve repeated. Returns (H, bias (4,), used
+    (G,), chi2 per residual, JtJ (12,12)). A line whose fit failed must not count as its side's inner edge:
+    it would leave that side's bias free with nothing to measure it (a held-out camera's far marker came
+    out 2.9 px off that way, its chi2 small)."""
     G = nrm.shape[0]
-    use = np.ones(G, np.bool_)
+    use = good.copy()
     q = np.zeros(12)
     q[0], q[1], q[2] = H0[0, 0], H0[0, 1], H0[0, 2]
     q[3], q[4], q[5] = H0[1, 0], H0[1, 1], H0[1, 2]
     q[6], q[7] = H0[2, 0], H0[2, 1]
-    r = np.zeros(2 * G)
-    rn = np.zeros(2 * G)
-    J = np.zeros((2 * G, 12))
+    r = np.zeros(2 * G + 4)
+    rn = np.zeros(2 * G + 4)
+    J = np.zeros((2 * G + 4, 12))
     A = np.zeros((12, 12))
     nres = 0
     for _round in range(G):
@@ -83,24 +95,25 @@ def homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H0, iterations, reject)
         for g in range(G):
             if use[g] and gk[g] > 0:
                 has_inner[gside[g]] = 1.0
-        nres = line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, r)
+        free = borrow_sd > 0.0 and has_inner.sum() > 0      # the borrowing sides' biases have a residual
+        nres = line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, borrow_sd, r)
         for _ in range(iterations):
             for p in range(12):
                 h = 1e-7 * max(1.0, abs(q[p])) if p < 6 else (1e-10 if p < 8 else 1e-7)
                 q2 = q.copy()
                 q2[p] += h
-                line_residuals(q2, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, rn)
+                line_residuals(q2, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, borrow_sd, rn)
                 for i in range(nres):
                     J[i, p] = (rn[i] - r[i]) / h
             A = gram(J, nres)
             gv = tmatvec(J, r, nres)
             for p in range(12):
                 A[p, p] += 1e-12 * (1.0 + A[p, p])
-                if p >= 8 and has_inner[p - 8] == 0:
-                    A[p, p] += 1.0                     # that side's bias is tied to the others'
+                if p >= 8 and has_inner[p - 8] == 0 and not free:
+                    A[p, p] += 1.0                     # that side's bias is the others' mean: no parameter
             step = solve(A, -gv)
             q = q + step
-            nres = line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, r)
+            nres = line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, borrow_sd, r)
             if np.max(np.abs(step[:6])) < 1e-6 and np.max(np.abs(step[8:])) < 1e-6:
                 break
         worst, wv, n = -1, reject, 0

@@ -40,7 +40,8 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     marker's ``group_table`` and H, fit the edges (at most ``max_pixels`` each), check them, solve H and the
     tone bias. cV are grey levels; lut, wlut (256,): the level each is fitted as and the square root of its
     weight (a tone curve undone: ``tone_curve``; empty: the grey level, weight 1). params: (min_pixels, reject,
-    max_chi2, level_tolerance); blur_var: the blur classes' variances and usm (2,): the camera's unsharp mask
+    max_chi2, level_tolerance, the spread of the sides' tone biases times the squared module, px^3);
+    blur_var: the blur classes' variances and usm (2,): the camera's unsharp mask
     (``edgefit_kernel.normal_equations``); prior (G,NP-2): each group's levels and log blurs from the pass
     before (NaN: none) to start from. Returns (ok, H, bias (4,), chi2, the corners' covariance (8,8), the
     groups' (a, b, log sigmas) (G,NP-2), the groups' pixels of each blur class (G,N_BLUR), their fits' sums of
@@ -49,6 +50,7 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     fit's minimum is shallow across a pixel) by 50-400 ppm of perimeter with no gain against the board's
     saddle points (``bench_real.py``), so it was not kept."""
     min_pixels, reject, max_chi2, level_tol = int(params[0]), params[1], params[2], params[3]
+    borrow_sd = params[4] / (mod_px * mod_px)
     G = 4 * (m - 1)
     fail = (False, H, np.zeros(4), 0.0, np.zeros((8, 8)), prior, np.zeros((G, N_BLUR), np.int64), np.zeros(G))
     Hinv = inv3(H)
@@ -143,7 +145,8 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
         nrm[t, 0], nrm[t, 1] = math.cos(P[t, 0]), math.sin(P[t, 0])
         if not good[t]:
             sd_d[t], sd_t[t] = 1e6, 1e6
-    Hn, bias, used, chi2, JtJ = homography_solve(nrm, cen, sd_d, sd_t, gside, gk, m, H, 10, reject)
+    Hn, bias, used, chi2, JtJ = homography_solve(nrm, cen, sd_d, sd_t, good, gside, gk, m, H, 10, reject,
+                                                  borrow_sd)
     if not (chi2 <= max_chi2):
         return fail
     if not tone_invariant:
@@ -153,13 +156,14 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
 
 @njit(deps=DEPS)
 def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant,
-                 blur_var, usm, caps, settle, accept, settle_first, priors, site_pixels, edge_rss):
+                 blur_var, usm, caps, settle, accept, settle_first, priors, site_pixels, edge_rss, unsettled):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
     the windows close), until the corners move less than ``settle`` px or twice their own standard
     deviation, the first pass less than ``settle_first`` px (0 after a detector's corners; a prediction's
     windows are already close, so a small first move is its noise); a marker whose last pass still moved
-    ``accept`` px or more, and more than four times its corners' standard deviation, is not refined.
+    ``accept`` px or more, and more than four times its corners' standard deviation or ``unsettled`` px, is
+    not refined.
 
     lut, wlut: as in ``refine_marker``. Hs (n,3,3) start and result; boxes (n,4) and polys (n,P,2) where
     each marker's candidates may lie (``scan_box``); bank = (tables (K,T,T), wide tables (K,T,T), the wide
@@ -219,8 +223,10 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
             if (p > 0 and moved < max(settle, 2.0 * noise)) or (p == 0 and moved < settle_first):
                 break
         # still moving after the last pass: refined if the moves are within its own noise (small, blurred
-        # markers jitter between passes as pixels change windows), else it has not settled on anything
-        ok[i] = moved < max(accept, 4.0 * noise)
+        # markers jitter between passes as pixels change windows), else it has not settled on anything; nor
+        # has it when they are as large as a detector's own noise, whatever its covariance says (grazing
+        # markers of 2.6-3 px modules moved 1-2 px off, reporting 0.2-0.35 px)
+        ok[i] = moved < max(accept, min(4.0 * noise, unsettled))
         Hs[i] = H
         priors[i] = prior
     return bias, chi2, cov, passes
