@@ -143,8 +143,6 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
     nrm = np.zeros((ng, 2))
     for t in range(ng):
         nrm[t, 0], nrm[t, 1] = math.cos(P[t, 0]), math.sin(P[t, 0])
-        if not good[t]:
-            sd_d[t], sd_t[t] = 1e6, 1e6
     Hn, bias, used, chi2, JtJ = homography_solve(nrm, cen, sd_d, sd_t, good, gside, gk, m, H, 10, reject,
                                                   borrow_sd)
     if not (chi2 <= max_chi2):
