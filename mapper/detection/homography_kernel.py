@@ -33,6 +33,13 @@ def _H_of(q):
 
 
 @njit(deps=DEPS)
+def _borrows_own(has_inner, borrow_sd):
+    """Whether the sides without an inner edge have a bias parameter of their own, tied to the others' mean:
+    a borrowing spread is given and some side has an inner edge to take the mean of."""
+    return borrow_sd > 0.0 and has_inner.sum() > 0
+
+
+@njit(deps=DEPS)
 def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, borrow_sd, out):
     """Normalised residuals of fitted lines against the marker lines imaged by H = H(q[:8]) and moved by the
     tone bias q[8 + side] towards the dark side: per used group, its centroid's distance and its angle.
@@ -47,7 +54,7 @@ def line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, borrow
             dmean += q[8 + t]
             cnt += 1.0
     dmean = dmean / cnt if cnt > 0 else 0.0
-    own = borrow_sd > 0.0 and cnt > 0
+    own = _borrows_own(has_inner, borrow_sd)
     n = 0
     for g in range(nrm.shape[0]):
         if not use[g]:
@@ -95,7 +102,7 @@ def homography_solve(nrm, cen, sd_d, sd_t, good, gside, gk, m, H0, iterations, r
         for g in range(G):
             if use[g] and gk[g] > 0:
                 has_inner[gside[g]] = 1.0
-        free = borrow_sd > 0.0 and has_inner.sum() > 0      # the borrowing sides' biases have a residual
+        free = _borrows_own(has_inner, borrow_sd)      # the borrowing sides' biases have a residual
         nres = line_residuals(q, nrm, cen, sd_d, sd_t, use, gside, gk, m, has_inner, borrow_sd, r)
         for _ in range(iterations):
             for p in range(12):
