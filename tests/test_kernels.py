@@ -419,12 +419,35 @@ def test_kernel_loading_uses_the_signatures_of_a_real_refinement(frame):
     cfg, cam, rays, img, truth = frame
     ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info)
     ids = np.array(sorted(truth))
-    ref.measure(img, ids, np.array([truth[i] for i in ids]))
+    c = np.array([truth[i] for i in ids])
+    ref.measure(img, ids, c)
+    ref.measure_each([(img, ids, c, {}), (img, ids, c, {"usm": np.array([1.0, 1.0])})])     # the shared scans
     codes.codes_match_px(img, np.array([truth[ids[0]]]), np.zeros((1, 4), bool))
-    kernels = [refine_kernel.refine_frame, undistort_kernel.undistort_kernel, edge_groups.group_table,
-               edge_groups.group_areas, marker_kernel.homographies, marker_kernel.prepare,
+    corners.homographies(corners.UNIT_SQUARE, c)          # a prediction's (so that the test runs alone as well)
+    kernels = [refine_kernel.refine_frame, refine_kernel.scan_markers, undistort_kernel.undistort_kernel,
+               edge_groups.group_table, edge_groups.group_areas, marker_kernel.homographies, marker_kernel.prepare,
                marker_kernel.plane_points_px, marker_kernel.bilinear]
     before = [list(k.signatures) for k in kernels]
     assert all(before)
     corners.load_kernels(cam, cfg.dict_info).join(timeout=60)
     assert [list(k.signatures) for k in kernels] == before
+
+
+def test_refinements_sharing_one_scan_are_the_separate_ones(frame):
+    """``measure_each`` scans a frame's markers once for every edge model its calls repeat them under
+    (``refine_kernel.scan_markers``): each result is the one ``measure`` gives alone, to the bit."""
+    cfg, cam, rays, img, truth = frame
+    ids = np.array(sorted(truth))
+    c = np.array([truth[i] for i in ids]) + 0.3           # a detector's corners are a little off
+    models = [{}, {"site_var": np.zeros((0, 3))}, {"usm": np.array([1.3, 0.8])},
+              {"site_var": np.full((4, 3), 0.02), "usm": np.array([0.5, 1.7])}, {"predicted": True}]
+    # a refiner each: a predicted refinement starts from the levels the one before left
+    ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info)
+    shared = ref.measure_each([(img, ids, c, kw) for kw in models] + [(img, ids[::2], c[::2], {})])
+    ref = corners.EdgeRefiner.for_camera(cam, cfg.dict_info)
+    alone = [ref.measure(img, ids, c, **kw) for kw in models] + [ref.measure(img, ids[::2], c[::2])]
+    assert sum(int(r.ok.sum()) for r in alone) >= 4 * len(ids)
+    for a, b in zip(shared, alone):
+        for field in ("corners", "ok", "corner_cov", "bias", "chi2", "passes", "reason", "log_blur", "site_pixels",
+                      "edge_rss"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)

@@ -258,7 +258,73 @@ class EdgeRefiner:
         ``site_blur``, or an empty (0,3) array to fit each site's blur per edge (``site_blur.estimate``);
         ``lut``: grey level -> fitted level to use instead of the camera's ``tone`` (empty: none); ``usm``:
         (amount, sigma^2 px^2) of an unsharp mask to model instead of the camera's ``sharpening``."""
+        start = self._start(gray, ids, corners_px, predicted)
+        return self._finish(start, None, gray, ids, predicted=predicted, site_var=site_var, lut=lut, usm=usm)
+
+    def measure_each(self, calls) -> list[Refinement]:
+        """``measure`` of each (gray, ids, corners, keywords) of ``calls``, in order, on every core (the compiled
+        refinement releases the GIL; the caches are shared under the refiner's lock): the trial fits by which
+        ``site_blur`` and ``sharpening`` measure a camera from a video's first frames. Calls that repeat the
+        same (gray, ids, corners) objects under other keywords share one scan of their candidate pixels
+        (``refine_kernel.scan_markers``): the same results, the scan done once instead of up to 17 times."""
+        import os
+        from concurrent.futures import ThreadPoolExecutor
+
+        calls = list(calls)
+        keys = [(id(g), id(ids), id(c), bool(kw.get("predicted", False))) for g, ids, c, kw in calls]
+        firsts = dict(zip(reversed(keys), reversed(calls)))        # a call of each key (the same objects)
+
+        def scan(call):
+            g, ids, c, kw = call
+            return self._scanned(g, ids, c, bool(kw.get("predicted", False)))
+
+        def finish(key, call):
+            g, ids, _, kw = call
+            return self._finish(*scanned[key], g, ids, **kw)
+
+        with ThreadPoolExecutor(max_workers=max(1, min(len(calls), os.cpu_count() or 1, 8))) as pool:
+            scanned = dict(zip(firsts, pool.map(scan, firsts.values())))
+            return list(pool.map(finish, keys, calls))
+
+    def _start(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, predicted: bool) -> dict:
+        """What every refinement of these markers in ``gray`` starts from, whatever its edge model: the corners,
+        each marker's homography (marker modules -> undistorted px x fx), its smallest module in the image (a
+        marker seen edge-on has long sides and a thin width) and the box its windows can reach (a start a pixel
+        off included), or why it is not refined (small, or cut by the image border); the tables, outlines and
+        passes' caps of those to refine."""
         corners = np.asarray(corners_px, float).reshape(-1, 4, 2).copy()
+        n = len(corners)
+        m = self.dictionary.modules
+        fx = float(self.camera.K[0, 0])
+        H, W = gray.shape[:2]
+        Hs, mods, boxes = np.empty((n, 3, 3)), np.empty(n), np.empty((n, 4), np.int64)
+        reason = marker_kernel.prepare(corners, UNIT_SQUARE * m, self.camera.K, self.camera.dist14, float(m),
+                                       HALF_WINDOW_MODULES + WIDE_MODULES + 0.25, 3.0, MIN_MODULE_PX, W, H, Hs,
+                                       mods, boxes)
+        start = {"corners": corners, "Hs": Hs, "mods": mods, "boxes": boxes, "reason": reason, "fx": fx}
+        if n and (reason == 0).any():
+            self.rays.ensure(boxes[reason == 0])
+            first = [] if predicted else [COARSE_PIXELS_PER_EDGE]
+            start |= {"bank": self._bank(ids), "polys": self.outlines(Hs, fx, m),
+                      "caps": np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)}
+        return start
+
+    def _scanned(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, predicted: bool):
+        """(``_start``, its markers' candidate pixels (``refine_kernel.scan_markers``; None: none to refine))."""
+        s = self._start(gray, ids, corners_px, predicted)
+        if "bank" not in s:
+            return s, None
+        (bank, which) = s["bank"]
+        return s, refine_kernel.scan_markers(self.rays.x, self.rays.y, np.ascontiguousarray(gray), s["fx"], s["Hs"],
+                                             s["boxes"], s["polys"], bank, which, s["mods"], s["reason"] == 0,
+                                             int(s["caps"][-1]))
+
+    def _finish(self, start: dict, scans, gray: np.ndarray, ids: np.ndarray, *, predicted: bool = False,
+                site_var: np.ndarray | None = None, lut: np.ndarray | None = None,
+                usm: np.ndarray | None = None) -> Refinement:
+        """The refinement of ``_start`` under the edge model the keywords give (``measure``), from the candidates
+        ``scans`` if given (else scanned here)."""
+        corners, reason, mods = start["corners"], start["reason"].copy(), start["mods"]
         n = len(corners)
         m = self.dictionary.modules
         G = 4 * (m - 1)
@@ -269,39 +335,29 @@ class EdgeRefiner:
             return Refinement(corners, np.zeros(0, bool), np.zeros((0, 4, 2, 2)), np.zeros((0, 4)), np.zeros(0),
                               np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), priors[..., 2:],
                               site_pixels, edge_rss, np.zeros((0, 8, 8)))
-        fx = float(self.camera.K[0, 0])
-        H, W = gray.shape[:2]
-        # each marker's homography (marker modules -> undistorted px x fx), its smallest module in the image
-        # (a marker seen edge-on has long sides and a thin width) and the box its windows can reach (a start a
-        # pixel off included), or why it is not refined: small, or cut by the image border
-        Hs, mods, boxes = np.empty((n, 3, 3)), np.empty(n), np.empty((n, 4), np.int64)
-        reason = marker_kernel.prepare(corners, UNIT_SQUARE * m, self.camera.K, self.camera.dist14, float(m),
-                                       HALF_WINDOW_MODULES + WIDE_MODULES + 0.25, 3.0, MIN_MODULE_PX, W, H, Hs,
-                                       mods, boxes)
         ok = reason == 0
         out = corners.copy()
         bias, chi2, cov = np.zeros((n, 4)), np.zeros(n), np.zeros((n, 8, 8))
         passes = np.zeros(n, np.int64)
         tried = ok.copy()
         if ok.any():
-            self.rays.ensure(boxes[ok])
-            bank, which = self._bank(ids)
+            Hs, fx = start["Hs"].copy(), start["fx"]
+            bank, which = start["bank"]
             params = np.array([MIN_PIXELS_PER_EDGE, REJECT_SIGMAS, MAX_CHI2, LEVEL_TOLERANCE,
                                SIDE_BIAS_SPREAD_PX3])
-            first = [] if predicted else [COARSE_PIXELS_PER_EDGE]
-            caps = np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)
             # a tracked marker's edges look as they did a frame ago: its levels and blur start the fit there
             last = self.__dict__.setdefault("_last_levels", {})
             if predicted:
                 for k, i in enumerate(ids):
                     if int(i) in last:
                         priors[k] = last[int(i)]
+            lut_levels, lut_weights = self._lut(lut, gray)
+            rest = (bank, which, mods, ok, params, self.tone_invariant, self._site_var(site_var), self._usm(usm),
+                    start["caps"], SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0, priors,
+                    site_pixels, edge_rss, DETECTOR_NOISE_FLOOR_PX)
             bias, chi2, cov, passes = refine_kernel.refine_frame(
-                self.rays.x, self.rays.y, np.ascontiguousarray(gray), *self._lut(lut, gray), fx, Hs, boxes,
-                self.outlines(Hs, fx, m), bank, which, mods, ok, params, self.tone_invariant,
-                self._site_var(site_var), self._usm(usm), caps, SETTLE_PX, ACCEPT_PX,
-                SETTLE_PREDICTED_PX if predicted else 0.0, priors, site_pixels, edge_rss,
-                DETECTOR_NOISE_FLOOR_PX)
+                self.rays.x, self.rays.y, np.ascontiguousarray(gray), lut_levels, lut_weights, fx, Hs,
+                start["boxes"], start["polys"], *rest, refine_kernel.NO_SCANS if scans is None else scans)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:
@@ -318,17 +374,6 @@ class EdgeRefiner:
         return Refinement(out, ok, blocks, np.where(ok[:, None], bias, 0.0),
                           np.where(ok, chi2, 0.0), passes, reason, mods, priors[..., 2:],
                           np.where(ok[:, None, None], site_pixels, 0), np.where(ok[:, None], edge_rss, 0.0), cov)
-
-    def measure_each(self, calls) -> list[Refinement]:
-        """``measure`` of each (gray, ids, corners, keywords) of ``calls``, in order, on every core (the compiled
-        refinement releases the GIL; the caches are shared under the refiner's lock): the trial fits by which
-        ``site_blur`` and ``sharpening`` measure a camera from a video's first frames."""
-        import os
-        from concurrent.futures import ThreadPoolExecutor
-
-        calls = list(calls)
-        with ThreadPoolExecutor(max_workers=max(1, min(len(calls), os.cpu_count() or 1, 8))) as pool:
-            return list(pool.map(lambda c: self.measure(*c[:3], **c[3]), calls))
 
     def _lut(self, given: np.ndarray | None, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The tone curve's tables for the kernel, (level, sqrt weight) of each grey level: ``given`` (the
@@ -397,6 +442,7 @@ def load_kernels(camera: Camera, dictionary: MarkerDictionary):
             square = np.array([[24.0, 24.0], [72.0, 24.0], [72.0, 72.0], [24.0, 72.0]])
             gray = np.full((96, 96), 128, np.uint8)
             ref.measure(gray, np.array([0]), square[None])
+            ref._scanned(gray, np.array([0]), square[None], False)       # the estimates' shared scans
             from mapper.detection.codes import codes_match_px
 
             codes_match_px(gray, square[None], np.zeros((1, 4), bool))

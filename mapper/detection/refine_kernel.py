@@ -18,6 +18,8 @@ from mapper.jit import njit
 from mapper.small_linalg import inv3
 
 DEPS = (edge_groups, edgefit_kernel, homography_kernel, small_linalg)
+NO_SCANS = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(1, np.int64),
+            np.zeros(0, np.int64))   # ``refine_frame``'s scans when it is to scan each marker itself
 LEVEL_SIGMAS = 3.0      # an edge's levels are off the outer edges' only beyond this many of its own standard deviations
 
 
@@ -153,8 +155,65 @@ def refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invarian
 
 
 @njit(deps=DEPS)
+def _scan_marker(rx, ry, gray, fx, H, box, poly, wide, wide_area, mod_px, fine_cap, m, cX, cY, cV, cQ):
+    """One marker's candidates into cX, cY, cV, cQ (at least its box's area long): ``scan_box`` through its
+    wide table, every edge thinned to about twice the fine passes' cap ``fine_cap``. Returns their count."""
+    strides = np.ones(wide_area.shape[0], np.int64)
+    for g in range(wide_area.shape[0]):
+        expected = wide_area[g] * mod_px * mod_px
+        strides[g] = max(1, int(expected / (2.0 * fine_cap)))     # keep about twice the fine cap
+    return scan_box(rx, ry, gray, fx, inv3(H), box, poly, wide, strides, m, mod_px, cX, cY, cV, cQ)
+
+
+@njit(deps=DEPS)
+def _passes(cX, cY, cV, cQ, nc, H0, table, m, mod_px, params, tone_invariant, blur_var, usm, caps, settle,
+            accept, settle_first, prior0, lut, wlut, unsettled, site_pixels, edge_rss):
+    """One scanned marker's passes of ``refine_marker`` (``refine_frame`` says when they stop and when the
+    marker counts as refined); site_pixels (G,N_BLUR) and edge_rss (G,) out, its last pass's. Returns (ok, H,
+    bias (4,), chi2, covariance (8,8), passes, the edges' levels and log blurs (G,NP-2))."""
+    H = H0.copy()
+    bias, chi2, cov = np.zeros(4), 0.0, np.zeros((8, 8))
+    before = np.zeros((4, 2))
+    after = np.zeros((4, 2))
+    moved = np.inf
+    noise = 0.0
+    passes = 0
+    prior = prior0.copy()
+    for p in range(caps.shape[0]):
+        res = refine_marker(cX, cY, cV, cQ, nc, H, table, m, mod_px, params, tone_invariant, blur_var, usm,
+                            prior, caps[p], lut, wlut)
+        passes = p + 1
+        if not res[0]:
+            moved = np.inf
+            break
+        prior = res[5]
+        site_pixels[:, :] = res[6]
+        edge_rss[:] = res[7]
+        corners_of(H, m, before)
+        corners_of(res[1], m, after)
+        H = res[1]
+        bias, chi2, cov = res[2], res[3], res[4]
+        moved = 0.0
+        for c in range(4):
+            moved = max(moved, math.hypot(after[c, 0] - before[c, 0], after[c, 1] - before[c, 1]))
+        # a move within twice the corners' own noise is the noise: another pass cannot do better
+        sigma = 0.0
+        for c in range(8):
+            sigma += cov[c, c]
+        noise = math.sqrt(sigma / 8.0)
+        if (p > 0 and moved < max(settle, 2.0 * noise)) or (p == 0 and moved < settle_first):
+            break
+    # still moving after the last pass: refined if the moves are within its own noise (small, blurred
+    # markers jitter between passes as pixels change windows), else it has not settled on anything; nor
+    # has it when they are as large as a detector's own noise, whatever its covariance says (grazing
+    # markers of 2.6-3 px modules moved 1-2 px off, reporting 0.2-0.35 px)
+    ok = moved < max(accept, min(4.0 * noise, unsettled))
+    return ok, H, bias, chi2, cov, passes, prior
+
+
+@njit(deps=DEPS)
 def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mods, ok, params, tone_invariant,
-                 blur_var, usm, caps, settle, accept, settle_first, priors, site_pixels, edge_rss, unsettled):
+                 blur_var, usm, caps, settle, accept, settle_first, priors, site_pixels, edge_rss, unsettled, scans):
     """Every marker of a frame: its box scanned once for candidates (its group table with widened windows),
     then passes of ``refine_marker``, pass p using at most caps[p] pixels an edge (a coarse first pass brings
     the windows close), until the corners move less than ``settle`` px or twice their own standard
@@ -170,61 +229,59 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
     in ``refine_marker``;
     priors (n,G,NP-2) each marker's edge levels and log blurs to start from (NaN: none; a tracked marker's
     from the frame before), and its result; site_pixels (n,G,N_BLUR) and edge_rss (n,G) out: each edge's
-    pixels of each blur class and its fit's sum of squared residuals in the last pass. Returns (bias (n,4)
-    px, chi2 (n,), corner covariance (n,8,8) undistorted px^2, passes (n,) int)."""
+    pixels of each blur class and its fit's sum of squared residuals in the last pass; scans: the markers'
+    candidates as ``scan_markers`` found them (with caps[-1] as its ``fine_cap``), or empty (NO_SCANS) to scan
+    each box here. Returns (bias (n,4) px, chi2 (n,), corner covariance (n,8,8) undistorted px^2, passes (n,)
+    int). One kernel for both, so that a process loads its machine code once (a second kernel of the same
+    passes took 60-80 ms more to load than the scans it shares save a command)."""
     tables, wides, wide_areas = bank
+    sX, sY, sV, sQ, first, count = scans
     n = Hs.shape[0]
+    scanned = count.shape[0] == n and n > 0
     m = int(round(tables.shape[1] * TABLE_STEP)) - 2
     bias = np.zeros((n, 4))
     chi2 = np.zeros(n)
     cov = np.zeros((n, 8, 8))
     passes = np.zeros(n, np.int64)
-    before = np.zeros((4, 2))
-    after = np.zeros((4, 2))
     for i in range(n):
         if not ok[i]:
             continue
-        H = Hs[i].copy()
-        box = boxes[i]
-        area = (box[1] - box[0]) * (box[3] - box[2])
-        cX, cY, cV, cQ = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
         w = which[i]
-        strides = np.ones(wide_areas.shape[1], np.int64)
-        for g in range(wide_areas.shape[1]):
-            expected = wide_areas[w, g] * mods[i] * mods[i]
-            strides[g] = max(1, int(expected / (2.0 * caps[-1])))     # keep about twice the fine cap
-        nc = scan_box(rx, ry, gray, fx, inv3(H), box, polys[i], wides[w], strides, m, mods[i], cX, cY, cV, cQ)
-        moved = np.inf
-        noise = 0.0
-        prior = priors[i].copy()
-        for p in range(caps.shape[0]):
-            res = refine_marker(cX, cY, cV, cQ, nc, H, tables[w], m, mods[i], params, tone_invariant, blur_var, usm,
-                                prior, caps[p], lut, wlut)
-            passes[i] = p + 1
-            if not res[0]:
-                moved = np.inf
-                break
-            prior = res[5]
-            site_pixels[i], edge_rss[i] = res[6], res[7]
-            corners_of(H, m, before)
-            corners_of(res[1], m, after)
-            H = res[1]
-            bias[i], chi2[i], cov[i] = res[2], res[3], res[4]
-            moved = 0.0
-            for c in range(4):
-                moved = max(moved, math.hypot(after[c, 0] - before[c, 0], after[c, 1] - before[c, 1]))
-            # a move within twice the corners' own noise is the noise: another pass cannot do better
-            sigma = 0.0
-            for c in range(8):
-                sigma += cov[i, c, c]
-            noise = math.sqrt(sigma / 8.0)
-            if (p > 0 and moved < max(settle, 2.0 * noise)) or (p == 0 and moved < settle_first):
-                break
-        # still moving after the last pass: refined if the moves are within its own noise (small, blurred
-        # markers jitter between passes as pixels change windows), else it has not settled on anything; nor
-        # has it when they are as large as a detector's own noise, whatever its covariance says (grazing
-        # markers of 2.6-3 px modules moved 1-2 px off, reporting 0.2-0.35 px)
-        ok[i] = moved < max(accept, min(4.0 * noise, unsettled))
-        Hs[i] = H
-        priors[i] = prior
+        if scanned:
+            a = first[i]
+            nc = count[i]
+            cX, cY, cV, cQ = sX[a:a + nc], sY[a:a + nc], sV[a:a + nc], sQ[a:a + nc]
+        else:
+            box = boxes[i]
+            area = (box[1] - box[0]) * (box[3] - box[2])
+            cX, cY, cV, cQ = np.empty(area), np.empty(area), np.empty(area), np.empty(area, np.int64)
+            nc = _scan_marker(rx, ry, gray, fx, Hs[i], box, polys[i], wides[w], wide_areas[w], mods[i], caps[-1],
+                              m, cX, cY, cV, cQ)
+        ok[i], Hs[i], bias[i], chi2[i], cov[i], passes[i], priors[i] = _passes(
+            cX, cY, cV, cQ, nc, Hs[i], tables[w], m, mods[i], params, tone_invariant, blur_var, usm, caps, settle,
+            accept, settle_first, priors[i], lut, wlut, unsettled, site_pixels[i], edge_rss[i])
     return bias, chi2, cov, passes
+
+
+@njit(deps=DEPS)
+def scan_markers(rx, ry, gray, fx, Hs, boxes, polys, bank, which, mods, ok, fine_cap):
+    """Every marker's candidates as ``refine_frame`` scans them, one after the other: (x, y, v, q, first (n+1,),
+    count (n,)), marker i's at first[i]..first[i]+count[i], for ``refine_frame`` to refine under several
+    edge models (the sharpening and pixel-site estimates refine one frame's markers under up to 17, and the
+    scan, the same for all, was 45 % of their time)."""
+    tables, wides, wide_areas = bank
+    n = Hs.shape[0]
+    m = int(round(tables.shape[1] * TABLE_STEP)) - 2
+    first = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        area = (boxes[i, 1] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 2]) if ok[i] else 0
+        first[i + 1] = first[i] + area
+    cX, cY, cV, cQ = np.empty(first[n]), np.empty(first[n]), np.empty(first[n]), np.empty(first[n], np.int64)
+    count = np.zeros(n, np.int64)
+    for i in range(n):
+        if ok[i]:
+            a, b = first[i], first[i + 1]
+            w = which[i]
+            count[i] = _scan_marker(rx, ry, gray, fx, Hs[i], boxes[i], polys[i], wides[w], wide_areas[w], mods[i],
+                                    fine_cap, m, cX[a:b], cY[a:b], cV[a:b], cQ[a:b])
+    return cX, cY, cV, cQ, first, count

@@ -148,7 +148,8 @@ def _fit_gain(refiner, samples, V: np.ndarray) -> float:
     """How much better the samples' edges fit with V modelled than with the sites alike: 1 - the ratio of
     their sums of squared residuals, over the markers refined both ways (simulated webcam 0.25, phone 0.09,
     filmic 0.009)."""
-    rs = [refiner.measure_each((*s, {"site_var": var}) for s in samples) for var in (V, np.zeros_like(V))]
+    runs = refiner.measure_each((*s, {"site_var": var}) for var in (V, np.zeros_like(V)) for s in samples)
+    rs = [runs[:len(samples)], runs[len(samples):]]             # one call: each sample's pixels scanned once
     both = [a.ok & b.ok for a, b in zip(*rs)]                  # the markers refined either way
     rss = [sum(float(r.edge_rss[k].sum()) for r, k in zip(x, both)) for x in rs]
     return 1.0 - rss[0] / rss[1] if rss[1] > 0 else 0.0
