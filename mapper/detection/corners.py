@@ -110,17 +110,13 @@ DETECTOR_FORESHORTENING_PX = 0.25    # divided by the foreshortening (smallest o
 
 def foreshortening(corners_px: np.ndarray) -> np.ndarray:
     """(n,) each quadrilateral's (n,4,2) px smallest over largest image size of a module at its centre (1: seen
-    squarely, near 0: edge on, 0 where the homography is not finite): the singular values of the Jacobian, at the
-    centre, of the homography from the unit square (``homographies``, which the refiner's start already solved
-    for the same corners, so a degenerate quadrilateral never gets here)."""
+    squarely, near 0: edge on, 0 where the homography is not finite): ``marker_kernel.foreshortenings`` of the
+    homographies from the unit square (``homographies``, which the refiner's start already solved for the same
+    corners, so a degenerate quadrilateral never gets here)."""
     H = homographies(UNIT_SQUARE, corners_px)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = H @ np.array([0.5, 0.5, 1.0])                                      # (n,3)
-        x = p[:, :2] / p[:, 2:]                                               # the centre's image, px
-        J = (H[:, :2, :2] - x[:, :, None] * H[:, None, 2, :2]) / p[:, 2, None, None]
-        sv = np.linalg.svd(np.where(np.isfinite(J), J, 0.0), compute_uv=False)
-        out = sv[:, 1] / sv[:, 0]
-    return np.where(np.isfinite(out), out, 0.0)
+    out = np.empty(len(H))
+    marker_kernel.foreshortenings(np.ascontiguousarray(H), out)
+    return out
 
 
 def detector_sigma_px(corners_px: np.ndarray) -> np.ndarray:

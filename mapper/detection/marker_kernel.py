@@ -55,10 +55,10 @@ def homographies(src, dst, out):
 
 
 @njit(inline="always", deps=DEPS)
-def _module_px(H, m):
-    """The least singular value of H's Jacobian d(x, y)/d(u, v) at the marker's centre (m/2, m/2): the
-    smallest image size of one module. Closed form of a 2 x 2's singular values."""
-    c = 0.5 * m
+def centre_sizes(H, c):
+    """(largest, smallest) singular value of the Jacobian d(x, y)/d(u, v) of the homography H at the marker
+    point (c, c): the image sizes of a marker unit there, the longest and the shortest way across. Closed form
+    of a 2 x 2's singular values; NaN where H does not map the point to a finite one."""
     px = H[0, 0] * c + H[0, 1] * c + H[0, 2]
     py = H[1, 0] * c + H[1, 1] * c + H[1, 2]
     w = H[2, 0] * c + H[2, 1] * c + H[2, 2]
@@ -69,7 +69,23 @@ def _module_px(H, m):
     s = a * a + b * b + d * d + e * e           # sigma1^2 + sigma2^2
     det = abs(a * e - b * d)                    # sigma1 sigma2
     big = math.sqrt(max(0.5 * s + math.sqrt(max(0.25 * s * s - det * det, 0.0)), 0.0))
-    return det / big if big > 0.0 else 0.0
+    return big, (det / big if big > 0.0 else 0.0)
+
+
+@njit(inline="always", deps=DEPS)
+def _module_px(H, m):
+    """The smallest image size of one module at the marker's centre (m/2, m/2) (``centre_sizes``)."""
+    return centre_sizes(H, 0.5 * m)[1]
+
+
+@njit(deps=DEPS)
+def foreshortenings(Hs, out):
+    """out (n,) <- each homography's (n,3,3, from the unit square) smallest over largest image size of a
+    unit at its centre (``centre_sizes``): 1 for a marker seen squarely, near 0 edge on, 0 where not finite."""
+    for i in range(Hs.shape[0]):
+        big, small = centre_sizes(Hs[i], 0.5)
+        r = small / big if big > 0.0 else 0.0
+        out[i] = r if math.isfinite(r) else 0.0
 
 
 @njit(deps=DEPS)
