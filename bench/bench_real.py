@@ -172,7 +172,7 @@ def map_study(name: str, spec: dict) -> dict:
 
     from mapper.calibration.board import BoardConfig
     from mapper.calibration.calibrate import calibrate_views, detect_views
-    from mapper.detection.corners import EdgeRefiner
+    from mapper.detection.corners import MAPPING_PIXELS_PER_EDGE, EdgeRefiner
     from mapper.detection.detect import detect_all
     from mapper.detection.sharpening import Sharpening
     from mapper.detection.video import open_video
@@ -190,9 +190,8 @@ def map_study(name: str, spec: dict) -> dict:
     truth = dict(board.markers())
     out = {}
     for method, kw in MAP_METHODS.items():
-        refiner = None
+        refiner = EdgeRefiner.for_camera(cam, board.dict_info, max_pixels_per_edge=MAPPING_PIXELS_PER_EDGE)  # ram map's
         if method == "ours, no unsharp mask":
-            refiner = EdgeRefiner.for_camera(cam, board.dict_info)
             refiner.sharpening = Sharpening(0.0, 0.0, 0.0, 0, 0)
         dets = detect_all(_Frames(frames, src.size), cam, board.dict_info, progress=False, valid_ids=set(truth),
                           refiner=refiner, **kw)

@@ -23,11 +23,12 @@ def _perimeter(c):
 
 
 def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames: int = 10, min_module_px=0.0,
-           site_blur: list | None = None):
+           site_blur: list | None = None, max_pixels_per_edge: int | None = None):
     """(RMS corner error px, mean perimeter ratio - 1 in ppm, share refined, mean reported sigma px) over
     ``frames`` frames of the orbit of an as-built default target, counting refined markers whose modules are
     at least ``min_module_px``. Given a list ``site_blur``, the pixel sites' blur is measured first from the
-    orbit's first frames, as the commands do, and appended to it."""
+    orbit's first frames, as the commands do, and appended to it; ``max_pixels_per_edge``: the refiner's
+    (default: its own)."""
     cfg = DesignConfig().validate()
     model = TargetModel.from_map(cfg, cfg.design_map()).as_built(np.random.default_rng(7), offset_rms_mm=0.8,
                                                                  turn_rms_deg=0.8)
@@ -35,6 +36,8 @@ def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames:
     sim = Simulator(model, cam, SimConfig(frames=450, seed=4))
     sim.processing = processing
     ref = EdgeRefiner.for_camera(cam, cfg.dict_info, sim.rays, tone_invariant=tone_invariant)
+    if max_pixels_per_edge is not None:
+        ref.max_pixels_per_edge = max_pixels_per_edge
     det = make_detector(cfg.dict_info)
     if site_blur is not None:
         def found(img):
@@ -79,6 +82,19 @@ def test_linear_sensor_corners():
     """Markers of 4 px modules and more; smaller ones are refined at their own (larger) sigma."""
     rms, ppm, refined, _ = _score(PROFILES["linear"], min_module_px=4.0)
     assert rms < 0.04 and abs(ppm) < 60 and refined > 0.7, (rms, ppm, refined)
+
+
+@pytest.mark.slow
+def test_a_frames_big_markers_use_more_of_their_edges_pixels():
+    """Each frame's corners fit up to MAX_PIXELS_PER_EDGE pixels an edge, ram map's MAPPING_PIXELS_PER_EDGE: on
+    markers of 8 px modules and more the larger cap brings the corners closer, the same markers refined (these
+    six frames: 0.027 -> 0.022 px; the benchmark's 450, 0.029 -> 0.018 px)."""
+    from mapper.detection.corners import MAPPING_PIXELS_PER_EDGE, MAX_PIXELS_PER_EDGE
+
+    assert MAX_PIXELS_PER_EDGE >= 4 * MAPPING_PIXELS_PER_EDGE
+    few = _score(PROFILES["webcam"], frames=6, min_module_px=8.0, max_pixels_per_edge=MAPPING_PIXELS_PER_EDGE)
+    many = _score(PROFILES["webcam"], frames=6, min_module_px=8.0)
+    assert abs(many[2] - few[2]) < 0.02 and many[0] < 0.9 * few[0], (few, many)
 
 
 def test_outer_edges_alone_shrink_through_a_tone_curve():

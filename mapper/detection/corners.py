@@ -63,7 +63,15 @@ HALF_WINDOW_MODULES = 0.5    # pixels this far either side of an edge take part 
 END_MODULES = 1.15           # outer edges: leave out this much next to the marker's corners
 JUNCTION_MODULES = 0.25      # inner edges: leave out this much next to a change of the black run's depth
 MIN_PIXELS_PER_EDGE = 20
-MAX_PIXELS_PER_EDGE = 300    # bigger edges use every n-th pixel along the edge (all across it)
+MAX_PIXELS_PER_EDGE = 1200   # a fine pass's pixels an edge: bigger edges use every n-th pixel along the edge (all
+                             # across it). Each frame's corners for themselves (tracking, ram detect): 300 left
+                             # the orbits' corners 20-30 % noisier (webcam 0.041 -> 0.031 px, held-out seed 34
+                             # 0.062 -> 0.048 px with 1200; 0.030 and 0.046 with 2400), the close-range poses
+                             # 30-40 % (docs/benchmarks.md), at 7 % more time a close frame
+MAPPING_PIXELS_PER_EDGE = 300  # ... and ram map's: a map averages hundreds of frames, and its error is their
+                             # view-dependent biases more than their noise: with 1200, 12 of 16 orbits' maps were
+                             # closer to the truth, but its 2-sigma held 94.3 % of the corners against 95.8 %
+                             # (filmic 0.0040 -> 0.0056 mm, its coverage 100 -> 88 %), at 5-9 % more detection
 COARSE_PIXELS_PER_EDGE = 100  # the first pass, which only has to bring the windows close
 WIDE_MODULES = 0.25          # candidates for the passes: windows this much wider than the fits'
 REJECT_SIGMAS = 4.0          # an inner edge this far from the homography's line is dropped
@@ -174,6 +182,7 @@ class EdgeRefiner:
                                             # where modelled; None: not measured, edges taken as unsharpened
     keep_corner_cov: bool = False         # detections keep each marker's joint 8 x 8 corner covariance (ram
                                           # detect writes it; mapping does not need the 18 MB at 10000 frames)
+    max_pixels_per_edge: int = MAX_PIXELS_PER_EDGE  # a fine pass's pixels an edge (MAPPING_PIXELS_PER_EDGE: ram map)
 
     def __post_init__(self):
         import threading
@@ -182,10 +191,12 @@ class EdgeRefiner:
 
     @classmethod
     def for_camera(cls, camera: Camera, dictionary: MarkerDictionary, rays: RayMap | LazyRays | None = None, *,
-                   tone_invariant: bool = True) -> "EdgeRefiner":
+                   tone_invariant: bool = True, max_pixels_per_edge: int = MAX_PIXELS_PER_EDGE) -> "EdgeRefiner":
         """``rays``: a renderer's full ray map to share; by default the rays are undistorted as bands need them.
-        ``tone_invariant=False``: fit the outer edges only (exact on a linear sensor, biased by tone curves)."""
-        return cls(camera, rays or LazyRays(camera), dictionary, tone_invariant)
+        ``tone_invariant=False``: fit the outer edges only (exact on a linear sensor, biased by tone curves).
+        ``max_pixels_per_edge``: a fine pass's pixels an edge (MAPPING_PIXELS_PER_EDGE for a map's frames)."""
+        return cls(camera, rays or LazyRays(camera), dictionary, tone_invariant,
+                   max_pixels_per_edge=max_pixels_per_edge)
 
     def cells(self, marker_id: int) -> np.ndarray:
         """(m,m) bool, True for black: the marker's cells, border included (cached)."""
@@ -302,7 +313,7 @@ class EdgeRefiner:
             self.rays.ensure(boxes[reason == 0])
             first = [] if predicted else [COARSE_PIXELS_PER_EDGE]
             start |= {"bank": self._bank(ids), "polys": self.outlines(Hs, fx, m),
-                      "caps": np.array(first + [MAX_PIXELS_PER_EDGE] * (MAX_PASSES - len(first)), np.int64)}
+                      "caps": np.array(first + [self.max_pixels_per_edge] * (MAX_PASSES - len(first)), np.int64)}
         return start
 
     def _scanned(self, gray: np.ndarray, ids: np.ndarray, corners_px: np.ndarray, predicted: bool):

@@ -19,7 +19,7 @@ from ramdesign.provenance import provenance
 from ramdesign.transforms import invert_T, rigid_fit
 
 from mapper.camera import Camera
-from mapper.detection.corners import EdgeRefiner
+from mapper.detection.corners import MAPPING_PIXELS_PER_EDGE, EdgeRefiner
 from mapper.detection.detect import account, describe_account, detect_all
 from mapper.detection.video import open_video
 from mapper.heap import release_free_memory
@@ -71,7 +71,7 @@ def run_map(input_spec: str, camera_path: Path, marker_mm: float | None, diction
         check_output_dir(Path(report), force=force, flag="--report ")
     valid = set(design_map.ids) if design_map is not None else None
 
-    refiner = EdgeRefiner.for_camera(camera, d) if refine else None
+    refiner = EdgeRefiner.for_camera(camera, d, max_pixels_per_edge=MAPPING_PIXELS_PER_EDGE) if refine else None
     dets = detect_all(source, camera, d, workers=workers, valid_ids=valid, progress=not quiet, refine=refine,
                       predict=True, refiner=refiner)
     if len(dets) == 0:
