@@ -58,7 +58,7 @@ def homographies(src, dst, out):
 def centre_sizes(H, c):
     """(largest, smallest) singular value of the Jacobian d(x, y)/d(u, v) of the homography H at the marker
     point (c, c): the image sizes of a marker unit there, the longest and the shortest way across. Closed form
-    of a 2 x 2's singular values; NaN where H does not map the point to a finite one."""
+    of a 2 x 2's singular values (not finite where H does not map the point to a finite one)."""
     px = H[0, 0] * c + H[0, 1] * c + H[0, 2]
     py = H[1, 0] * c + H[1, 1] * c + H[1, 2]
     w = H[2, 0] * c + H[2, 1] * c + H[2, 2]
@@ -78,10 +78,11 @@ def _module_px(H, m):
     return centre_sizes(H, 0.5 * m)[1]
 
 
-@njit(deps=DEPS)
+@njit(deps=DEPS, error_model="numpy")
 def foreshortenings(Hs, out):
     """out (n,) <- each homography's (n,3,3, from the unit square) smallest over largest image size of a
-    unit at its centre (``centre_sizes``): 1 for a marker seen squarely, near 0 edge on, 0 where not finite."""
+    unit at its centre (``centre_sizes``): 1 for a marker seen squarely, near 0 edge on, 0 where not finite
+    (numpy's error model: a degenerate homography's division by zero gives inf, not an exception)."""
     for i in range(Hs.shape[0]):
         big, small = centre_sizes(Hs[i], 0.5)
         r = small / big if big > 0.0 else 0.0
