@@ -233,7 +233,7 @@ def refine_frame(rx, ry, gray, lut, wlut, fx, Hs, boxes, polys, bank, which, mod
     candidates as ``scan_markers`` found them (with caps[-1] as its ``fine_cap``), or empty (NO_SCANS) to scan
     each box here. Returns (bias (n,4) px, chi2 (n,), corner covariance (n,8,8) undistorted px^2, passes (n,)
     int). One kernel for both, so that a process loads its machine code once (a second kernel of the same
-    passes took 60-80 ms more to load than the scans it shares save a command)."""
+    passes took 60-80 ms to load, about what sharing the scans saves a command)."""
     tables, wides, wide_areas = bank
     sX, sY, sV, sQ, first, count = scans
     n = Hs.shape[0]
