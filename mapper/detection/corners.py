@@ -279,7 +279,7 @@ class EdgeRefiner:
 
         calls = list(calls)
         keys = [(id(g), id(ids), id(c), bool(kw.get("predicted", False))) for g, ids, c, kw in calls]
-        firsts = dict(zip(reversed(keys), reversed(calls)))        # a call of each key (the same objects)
+        firsts = dict(zip(keys, calls))        # a call of each key: its calls share the same objects
 
         def scan(call):
             g, ids, c, kw = call
@@ -321,7 +321,7 @@ class EdgeRefiner:
         s = self._start(gray, ids, corners_px, predicted)
         if "bank" not in s:
             return s, None
-        (bank, which) = s["bank"]
+        bank, which = s["bank"]
         return s, refine_kernel.scan_markers(self.rays.x, self.rays.y, np.ascontiguousarray(gray), s["fx"], s["Hs"],
                                              s["boxes"], s["polys"], bank, which, s["mods"], s["reason"] == 0,
                                              int(s["caps"][-1]))
@@ -358,13 +358,11 @@ class EdgeRefiner:
                 for k, i in enumerate(ids):
                     if int(i) in last:
                         priors[k] = last[int(i)]
-            lut_levels, lut_weights = self._lut(lut, gray)
-            rest = (bank, which, mods, ok, params, self.tone_invariant, self._site_var(site_var), self._usm(usm),
-                    start["caps"], SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0, priors,
-                    site_pixels, edge_rss, DETECTOR_NOISE_FLOOR_PX)
             bias, chi2, cov, passes = refine_kernel.refine_frame(
-                self.rays.x, self.rays.y, np.ascontiguousarray(gray), lut_levels, lut_weights, fx, Hs,
-                start["boxes"], start["polys"], *rest, refine_kernel.NO_SCANS if scans is None else scans)
+                self.rays.x, self.rays.y, np.ascontiguousarray(gray), *self._lut(lut, gray), fx, Hs, start["boxes"],
+                start["polys"], bank, which, mods, ok, params, self.tone_invariant, self._site_var(site_var),
+                self._usm(usm), start["caps"], SETTLE_PX, ACCEPT_PX, SETTLE_PREDICTED_PX if predicted else 0.0, priors,
+                site_pixels, edge_rss, DETECTOR_NOISE_FLOOR_PX, refine_kernel.NO_SCANS if scans is None else scans)
             if predicted:
                 for k, i in enumerate(ids):
                     if ok[k]:
