@@ -15,6 +15,7 @@ from mapper.sim.simulate import SimConfig, Simulator
 from mapper.sim.target import TargetModel
 from ramdesign.config import DesignConfig
 
+CHI2_2D_2SIGMA = 6.18      # chi^2 with 2 degrees of freedom at the 2-sigma level, 95.45 %
 GAMMA_22 = CameraProcessing("gamma 2.2", ToneCurve("power", gamma=2.2))
 
 
@@ -23,12 +24,13 @@ def _perimeter(c):
 
 
 def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames: int = 10, min_module_px=0.0,
-           site_blur: list | None = None, max_pixels_per_edge: int | None = None):
+           site_blur: list | None = None, max_pixels_per_edge: int | None = None, d2: list | None = None):
     """(RMS corner error px, mean perimeter ratio - 1 in ppm, share refined, mean reported sigma px) over
     ``frames`` frames of the orbit of an as-built default target, counting refined markers whose modules are
     at least ``min_module_px``. Given a list ``site_blur``, the pixel sites' blur is measured first from the
     orbit's first frames, as the commands do, and appended to it; ``max_pixels_per_edge``: the refiner's
-    (default: its own)."""
+    (default: its own); a list ``d2`` gets each counted corner's squared Mahalanobis distance from the truth
+    under its reported covariance."""
     cfg = DesignConfig().validate()
     model = TargetModel.from_map(cfg, cfg.design_map()).as_built(np.random.default_rng(7), offset_rms_mm=0.8,
                                                                  turn_rms_deg=0.8)
@@ -64,18 +66,28 @@ def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames:
                 errors.append(r.corners[i] - true)
                 ratios.append(_perimeter(r.corners[i]) / _perimeter(true) - 1)
                 sigmas.append(r.sigma_px[i])
+                if d2 is not None:
+                    e = r.corners[i] - true
+                    d2.extend(np.einsum("ki,kij,kj->k", e, np.linalg.inv(r.covariance[i]), e))
     e = np.linalg.norm(np.concatenate(errors), axis=1)
     return float(np.sqrt(np.mean(e ** 2))), float(np.mean(ratios) * 1e6), n_ok / n, float(np.mean(sigmas))
 
 
 @pytest.mark.parametrize("processing", [GAMMA_22, PROFILES["webcam"], PROFILES["phone"]], ids=lambda p: p.name)
 def test_corners_are_unbiased_through_camera_processing(processing):
-    """With the pixel sites' blur measured first from the video, as the commands do."""
-    rms, ppm, refined, sigma = _score(processing, site_blur=[])
+    """With the pixel sites' blur measured first from the video, as the commands do. The reported covariance
+    neither too wide nor too narrow where a camera mosaics and sharpens (the correlated noise the refiner's
+    floor stands for): median squared Mahalanobis distance 1.0-1.1 on these scenes (a 2D Gaussian's 1.39; the
+    errors' tails are heavier), 0.58-0.67 with the 0.015 px floor of before. A tone curve alone has none of
+    that noise, and the floor covers it widely (0.51)."""
+    d2 = []
+    rms, ppm, refined, sigma = _score(processing, site_blur=[], d2=d2)
     assert abs(ppm) < 100, ppm
     assert rms < 0.07, rms
     assert refined > 0.75, refined
     assert 0.005 < sigma < 0.1, sigma
+    median, within = float(np.median(d2)), float(np.mean(np.array(d2) < CHI2_2D_2SIGMA))
+    assert (0.8 if processing.bayer else 0.3) < median < 2.0 and within > 0.9, (median, within)
 
 
 def test_linear_sensor_corners():

@@ -94,10 +94,14 @@ SETTLE_PREDICTED_PX = 0.15   # predicted corners: one pass when it moves them le
 MAX_PASSES = 4
 MAX_MOVE_MODULES = 1.0     # a refinement this far from where it started has latched onto something else
 UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-SIGMA_FLOOR_PX = 0.015      # added (per axis, in quadrature) to every refined corner's fitted sigma: a camera's
+SIGMA_FLOOR_PX = 0.0075     # added (per axis, in quadrature) to every refined corner's fitted sigma: a camera's
                              # processing (demosaicing, sharpening, JPEG blocks) leaves errors correlated along an
-                             # edge that do not average down over its pixels. The fitted sigma alone covered 90 %
-                             # of webcam corners at 2 sigma, 95 % with the floor (the linear sensor: 95 -> 99.6 %)
+                             # edge that do not average down over its pixels. Chosen so that the 2-sigma ellipses
+                             # hold 95.45 % of the corners pooled over the six named profiles' orbits (95.7 %;
+                             # 98.2 % with 0.015 px, 86-97 % per profile with none); the ten held-out cameras
+                             # then 95.5 % (98.0 %). Being isotropic and independent a corner, the floor also
+                             # blurs the joint shape the pose weighs a marker by: 0.015 px cost the far stations
+                             # 10-25 % (docs/benchmarks.md, the corners section)
 DETECTOR_SIGMA_PX = 0.3      # what a detector's (OpenCV's sub-pixel) corners are weighed as, for markers not
                              # refined, and what sets them apart from refined ones; their noise is larger
                              # (``detector_sigma_px``, which ``mapping._detector_noise`` reports them with)
