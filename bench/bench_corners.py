@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import CHI2_2D_2SIGMA, heldout_orbit, orbit, perimeter_px, runs_arg, seeds_arg  # noqa: E402
+from common import CHI2_2D_2SIGMA, heldout_orbit, orbit, perimeter_px, runs_arg, seeds_arg, video  # noqa: E402
 
 
 def stats(errs: list[np.ndarray], per: list[float]) -> dict:
@@ -47,7 +47,7 @@ def measure(sim: Path, with_site_blur: bool = True) -> dict:
     d = resolve_dictionary("ARUCO_MIP_36h12")
     det, det_april = make_detector(d), make_detector(d, "apriltag")
     ref = EdgeRefiner.for_camera(cam, d)
-    cap = cv2.VideoCapture(str(sim / "video.avi"))
+    cap = cv2.VideoCapture(str(video(sim)))
     acc = {k: ([], []) for k in ("ours", "subpix", "apriltag", "subpix_all")}
     d2, t_ref = [], []
     n_det = n_ok = 0

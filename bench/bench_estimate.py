@@ -33,13 +33,13 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import CHI2_3D_2SIGMA, OUT, RAM, ROOT, mapped, orbit, runs_arg, stations  # noqa: E402
+from common import CHI2_3D_2SIGMA, OUT, RAM, ROOT, mapped, orbit, runs_arg, stations, video  # noqa: E402
 
 
-def frames_of(video: Path):
+def frames_of(path: Path):
     import cv2
 
-    cap = cv2.VideoCapture(str(video))
+    cap = cv2.VideoCapture(str(path))
     while True:
         ok, f = cap.read()
         if not ok:
@@ -47,14 +47,14 @@ def frames_of(video: Path):
         yield cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
 
 
-def ours(video, mm, cam, predict=True, tone_curve=False):
+def ours(path, mm, cam, predict=True, tone_curve=False):
     from estimator.tracker import Tracker
 
     tr = Tracker(mm, cam)
-    tr.track(0, next(frames_of(video)))            # loads the compiled kernels: a one-off, not a frame's cost
+    tr.track(0, next(frames_of(path)))            # loads the compiled kernels: a one-off, not a frame's cost
     tr = Tracker(mm, cam, predict=predict, tone_curve=tone_curve)
     out, times, covs = [], [], []
-    for k, g in tr.primed(enumerate(frames_of(video))):    # as ram estimate: the site blur first
+    for k, g in tr.primed(enumerate(frames_of(path))):    # as ram estimate: the site blur first
         t = time.perf_counter()
         res = tr.track(k, g)
         times.append(time.perf_counter() - t)
@@ -80,7 +80,7 @@ def score(poses, truth_frames, mm, truth, covs=None, times=None):
     return out
 
 
-def profile(video, mm, cam) -> dict:
+def profile(path, mm, cam) -> dict:
     """Where a frame's time goes: cumulative ms a frame of the main steps, under cProfile (which inflates
     the Python-level parts a little)."""
     import cProfile
@@ -88,7 +88,7 @@ def profile(video, mm, cam) -> dict:
 
     from estimator.tracker import Tracker
 
-    frames = list(frames_of(video))
+    frames = list(frames_of(path))
     tr = Tracker(mm, cam)
     tr.track(0, frames[0])
     tr = Tracker(mm, cam)
@@ -153,7 +153,7 @@ def occluders(n_frames: int = 60) -> dict:
 def whole_command(sim: Path, repeats: int) -> dict:
     """Seconds for ``ram estimate`` and for the plain OpenCV script on one video, as a user runs them: medians
     over alternating runs, because the machine's speed drifts over seconds."""
-    args_io = [str(sim / "video.avi"), "--map", str(sim / "truth_map.yml"), "--camera", str(sim / "camera.yml")]
+    args_io = [str(video(sim)), "--map", str(sim / "truth_map.yml"), "--camera", str(sim / "camera.yml")]
     runs = {"ram_estimate": [], "opencv_script": []}
     for _ in range(repeats):
         t = time.perf_counter()
@@ -185,16 +185,16 @@ def track(run: str, detect_every_frame: bool) -> dict:
         raise SystemExit(f"run bench/bench_map.py --cameras '{run}' first: it measures the map this tracks with")
     res = {}
     for name, mm in (("true_map", MarkerMap.load(sim / "truth_map.yml")), ("mapped_by_ram_map", MarkerMap.load(mapped(run)))):
-        p_ours, t_ours, cov = ours(sim / "video.avi", mm, cam)
+        p_ours, t_ours, cov = ours(video(sim), mm, cam)
         res[name] = {"ours": score(p_ours, truth["frames"], mm, true_corners, cov, t_ours)}
         res[name]["ours"]["mean_ms_per_frame"] = float(np.mean(t_ours) * 1000)
-        p_tc, t_tc, cov_tc = ours(sim / "video.avi", mm, cam, tone_curve=True)       # ram estimate --tone-curve
+        p_tc, t_tc, cov_tc = ours(video(sim), mm, cam, tone_curve=True)       # ram estimate --tone-curve
         res[name]["ours_tone_curve"] = score(p_tc, truth["frames"], mm, true_corners, cov_tc, t_tc)
         if detect_every_frame:
-            p_det, t_det, cov_det = ours(sim / "video.avi", mm, cam, predict=False)
+            p_det, t_det, cov_det = ours(video(sim), mm, cam, predict=False)
             res[name]["ours_detecting_every_frame"] = score(p_det, truth["frames"], mm, true_corners, cov_det, t_det)
         for method in ("subpix", "apriltag"):
-            p_cv, t_cv = opencv_track(frames_of(sim / "video.avi"), mm, cam, method)
+            p_cv, t_cv = opencv_track(frames_of(video(sim)), mm, cam, method)
             res[name][f"opencv_{method}"] = score(p_cv, truth["frames"], mm, true_corners, times=t_cv)
     return res
 
@@ -218,7 +218,7 @@ def main():
     # the default camera only: where a frame's time goes, occluders, and the whole command against the plain
     # OpenCV script on the same video, alternated, because the machine's speed drifts over seconds
     sim = stations("webcam")
-    res["profile_ms_per_frame"] = profile(sim / "video.avi", MarkerMap.load(sim / "truth_map.yml"),
+    res["profile_ms_per_frame"] = profile(video(sim), MarkerMap.load(sim / "truth_map.yml"),
                                           Camera.load(sim / "camera.yml"))
     res["occluders"] = occluders()
     res["command_s"] = whole_command(sim, 5)

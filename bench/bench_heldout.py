@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_estimate import frames_of, ours  # noqa: E402
 from bench_estimate import score as score_poses  # noqa: E402
 from bench_map import score as score_map  # noqa: E402
-from common import OUT, RAM, design, heldout_orbit, heldout_stations, seeds_arg  # noqa: E402
+from common import OUT, RAM, design, heldout_orbit, heldout_stations, seeds_arg, video  # noqa: E402
 
 # the goals for each non-linear camera (map from a 300-450 frame orbit; stations at 1.2-1.9 m)
 GOALS = {"map_rms_mm": 0.03, "map_scale_ppm": 100.0, "median_mm": 0.3, "worst_barycentre_mm": 0.2,
@@ -52,7 +52,7 @@ def one_seed(seed: int) -> dict:
     dmap = MarkerMap.load(dyml)
     out = OUT / f"map_heldout_{seed}.yml"
     t = time.perf_counter()
-    subprocess.run([*RAM, "map", str(orb / "video.avi"), "--camera", str(orb / "camera.yml"), "--marker-mm",
+    subprocess.run([*RAM, "map", str(video(orb)), "--camera", str(orb / "camera.yml"), "--marker-mm",
                     f"{dmap.marker_side_m(dmap.ids[0]) * 1000:.6f}", "--dictionary", dmap.dictionary, "--out",
                     str(out), "--force", "--quiet"], check=True)
     map_s = time.perf_counter() - t
@@ -62,10 +62,10 @@ def one_seed(seed: int) -> dict:
     truth_s = json.loads((sta / "truth.json").read_text())
     cam = Camera.load(sta / "camera.yml")
     for name, mm in (("mapped_by_ram_map", MarkerMap.load(out)), ("true_map", MarkerMap.load(sta / "truth_map.yml"))):
-        p, t_, cov = ours(sta / "video.avi", mm, cam)
+        p, t_, cov = ours(video(sta), mm, cam)
         res[name] = score_poses(p, truth_s["frames"], mm, truth, cov, t_)
     mm = MarkerMap.load(sta / "truth_map.yml")
-    p_cv, t_cv = opencv_track(frames_of(sta / "video.avi"), mm, cam, "apriltag")
+    p_cv, t_cv = opencv_track(frames_of(video(sta)), mm, cam, "apriltag")
     res["opencv_apriltag_true_map"] = score_poses(p_cv, truth_s["frames"], mm, truth, times=t_cv)
     r = res["mapped_by_ram_map"]
     res["goals_met"] = {"map_rms_mm": res["map"]["rms_mm"] <= GOALS["map_rms_mm"],

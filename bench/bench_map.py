@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import CHI2_3D_2SIGMA, OUT, RAM, design, mapped, orbit, runs_arg, simulate  # noqa: E402
+from common import CHI2_3D_2SIGMA, OUT, RAM, design, mapped, orbit, runs_arg, simulate, video  # noqa: E402
 
 SCENES = {
     # name: (design kwargs, simulate args); webcam profile (the default)
@@ -68,7 +68,7 @@ def measure(sim: Path, design_yml: Path, out: Path) -> dict:
     dmap = MarkerMap.load(design_yml)
     marker_mm = dmap.marker_side_m(dmap.ids[0]) * 1000
     t = time.perf_counter()
-    subprocess.run([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"), "--marker-mm",
+    subprocess.run([*RAM, "map", str(video(sim)), "--camera", str(sim / "camera.yml"), "--marker-mm",
                     f"{marker_mm:.6f}", "--dictionary", dmap.dictionary, "--out", str(out), "--force", "--quiet"],
                    check=True)
     ours_s = time.perf_counter() - t
@@ -78,7 +78,7 @@ def measure(sim: Path, design_yml: Path, out: Path) -> dict:
     cam = Camera.load(sim / "camera.yml")
     for method in BASELINES:
         t = time.perf_counter()
-        dets = detect_all(open_video(sim / "video.avi"), cam, resolve_dictionary(dmap.dictionary), refine=False,
+        dets = detect_all(open_video(video(sim)), cam, resolve_dictionary(dmap.dictionary), refine=False,
                           progress=False, detector_corners=method)
         r = build_map(dets, cam, MapperConfig(marker_m=marker_mm / 1000, use_refined_corners=False))
         res[f"opencv_{method}"] = score(r.marker_map(dmap.dictionary, marker_mm / 1000), truth) | {
@@ -94,7 +94,7 @@ def scaling(frames_list: list[int]) -> dict:
         sim = simulate(f"orbit{n}_scaling", dyml, ["--trajectory", "orbit", "--frames", str(n), "--seed", "11"])
         m = OUT / f"map_scaling_{n}.yml"
         t = time.perf_counter()
-        subprocess.run([*RAM, "map", str(sim / "video.avi"), "--camera", str(sim / "camera.yml"), "--marker-mm",
+        subprocess.run([*RAM, "map", str(video(sim)), "--camera", str(sim / "camera.yml"), "--marker-mm",
                         "88", "--out", str(m), "--force", "--quiet"], check=True)
         dt = time.perf_counter() - t
         side = json.loads(m.with_suffix(".json").read_text())

@@ -76,6 +76,11 @@ def simulate(name: str, design_yml: Path, args: list[str]) -> Path:
     return sim
 
 
+def video(sim: Path) -> Path:
+    """The video of a simulated scene: ``video.mp4`` when ``ram simulate --h264-crf`` made it, else ``video.avi``."""
+    return sim / "video.mp4" if (sim / "video.mp4").exists() else sim / "video.avi"
+
+
 def camera_args(run: str) -> list[str]:
     profile, seed = CAMERA_RUNS[run]
     return ["--camera-profile", profile, "--seed", str(seed)]

@@ -109,6 +109,36 @@ def test_detected_corners_land_on_the_truth(design):
     assert np.linalg.norm(e.mean(axis=0)) < 0.25
 
 
+def test_h264_video_decodes_to_the_frames_it_encoded(design, small_camera, tmp_path):
+    """``--h264-crf``: an H.264 MP4 (libx264) in place of the MJPEG AVI, whose decoded frames are the
+    rendered ones up to the codec's loss (mostly the sensor noise it smooths: 3.3 grey levels on average
+    at CRF 18; no offset, which a range mismatch would give: 5-6), and whose truth says so."""
+    import cv2
+
+    cam, cam_path = small_camera
+    out = tmp_path / "sim"
+    res = subprocess.run([*RAM, "simulate", "--design", str(design), "--camera", str(cam_path), "--frames", "8",
+                          "--h264-crf", "18", "--out", str(out), "--quiet"], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert (out / "video.mp4").exists() and not (out / "video.avi").exists()
+    truth = json.loads((out / "truth.json").read_text())
+    assert "H.264 CRF 18" in truth["camera_processing"] and truth["simulation"]["h264_crf"] == 18
+    sim = Simulator(TargetModel.from_design(design), cam, SimConfig(frames=8, h264_crf=18))
+    cap = cv2.VideoCapture(str(out / "video.mp4"))
+    decoded = []
+    while True:
+        ok, fr = cap.read()
+        if not ok:
+            break
+        decoded.append(cv2.cvtColor(fr, cv2.COLOR_BGR2GRAY).astype(float))
+    assert len(decoded) == 8
+    for k in (0, 7):
+        rendered = sim.frame(k)[0].astype(float)       # the frame before the codec
+        assert abs(np.mean(decoded[k] - rendered)) < 1.0 and np.mean(np.abs(decoded[k] - rendered)) < 5.0, (
+            np.mean(decoded[k] - rendered), np.mean(np.abs(decoded[k] - rendered)))
+
+
 def test_deterministic_for_a_seed(design, small_camera):
     cam, _ = small_camera
     model = _model(design)
@@ -165,6 +195,7 @@ def test_trajectory_distances(design, small_camera, kind, lo, hi):
     (["--frames", "0"], "--frames"),
     (["--distance-m", "0.05,0.1"], "inside"),
     (["--jpeg-quality", "0"], "jpeg"),
+    (["--h264-crf", "60"], "--h264-crf"),
     (["--trajectory", "spiral"], "invalid choice"),
 ])
 def test_bad_input(design, tmp_path, args, needle):

@@ -10,8 +10,8 @@ Order (as in a camera's image signal processor): linear irradiance (DN of 255 at
 mosaic (RGGB; each site sees its channel's sensitivity) -> read and shot noise, raw quantised to
 ``raw_bits`` -> white balance gains (with a small error: real gains are estimated) -> demosaic (OpenCV's
 bilinear, edge-aware or VNG) -> tone curve per channel -> unsharp mask on the luma -> 8-bit BGR. The
-compression (MJPG/JPEG at ``jpeg_quality``) happens where the frame is written; ``jpeg_roundtrip`` gives the
-same in memory. Rolling shutter is a property of the exposure and lives in the simulator
+compression (MJPG/JPEG at ``jpeg_quality``, or H.264 at ``h264_crf``: ``encoders``) happens where the frame is
+written; ``jpeg_roundtrip`` gives the JPEG in memory. Rolling shutter is a property of the exposure and lives in the simulator
 (``rolling_shutter_ms``).
 
 Named profiles (``PROFILES``): ``linear`` (the renderer's linear grey sensor, no processing: the old default),
@@ -95,6 +95,7 @@ class CameraProcessing:
     sharpen_amount: float = 0.0
     sharpen_sigma_px: float = 1.0
     jpeg_quality: int = 92
+    h264_crf: int | None = None             # H.264 at this CRF instead of MJPEG (``encoders``)
     rolling_shutter_ms: float = 0.0         # row readout time top to bottom (0: global shutter)
 
     def __post_init__(self):
@@ -117,7 +118,7 @@ class CameraProcessing:
             parts.append(f"Bayer, {self.demosaic.replace('_', '-')} demosaic")
         if self.sharpen_amount:
             parts.append(f"unsharp mask {self.sharpen_amount:g} at {self.sharpen_sigma_px:g} px")
-        parts.append(f"JPEG quality {self.jpeg_quality}")
+        parts.append(f"JPEG quality {self.jpeg_quality}" if self.h264_crf is None else f"H.264 CRF {self.h264_crf}")
         if self.rolling_shutter_ms:
             parts.append(f"rolling shutter {self.rolling_shutter_ms:g} ms")
         return f"{self.name}: " + ", ".join(parts)

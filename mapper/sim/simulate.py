@@ -55,6 +55,7 @@ class SimConfig:
     occluder_prob: float = 0.0
     camera_profile: str = "webcam"    # the camera's processing (camera_processing.PROFILE_NAMES)
     jpeg_quality: int | None = None   # None: the profile's
+    h264_crf: int | None = None       # H.264 at this CRF instead of the profile's MJPEG (None: MJPEG)
     rolling_shutter_ms: float | None = None   # None: the profile's (0 in every named profile)
     fps: float = 30.0
 
@@ -73,6 +74,8 @@ class SimConfig:
                             "give at least one frame per station")
         if self.jpeg_quality is not None and not (0 < self.jpeg_quality <= 100):
             raise UserError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
+        if self.h264_crf is not None and not (0 <= self.h264_crf <= 51):
+            raise UserError(f"--h264-crf must be 0..51 (x264's scale: 18 near-lossless, 23 its default, 28 a low bitrate), got {self.h264_crf}")
         if self.camera_profile not in PROFILE_NAMES:
             raise UserError(f"--camera-profile must be one of {', '.join(PROFILE_NAMES)}, got {self.camera_profile!r}")
         if self.rolling_shutter_ms is not None and not (0 <= self.rolling_shutter_ms < 1000.0 / self.fps):
@@ -123,10 +126,11 @@ class Simulator:
         cam_rng = np.random.default_rng(seeds[3])
         self.processing: CameraProcessing = camera_profile(cfg.camera_profile, cam_rng,
                                                            rolling_shutter_ms=cfg.rolling_shutter_ms)
-        if cfg.jpeg_quality is not None:
+        if cfg.jpeg_quality is not None or cfg.h264_crf is not None:
             from dataclasses import replace
 
-            self.processing = replace(self.processing, jpeg_quality=int(cfg.jpeg_quality))
+            self.processing = replace(self.processing, jpeg_quality=int(cfg.jpeg_quality or self.processing.jpeg_quality),
+                                      h264_crf=cfg.h264_crf)
         self._wb_gains = self.processing.draw_wb_gains(cam_rng)
         self.trajectory = make_trajectory(cfg, model, np.random.default_rng(seeds[0]))
         check_trajectory(self.trajectory, model)
@@ -150,7 +154,8 @@ class Simulator:
 
     def camera_image(self, k: int) -> tuple[np.ndarray, dict]:
         """(what the camera hands its encoder for frame k: (H,W) uint8 grey or (H,W,3) BGR, truth {frame,
-        T_cam_ram, corners_px[, station]}). The encoder (MJPG at ``processing.jpeg_quality``) comes after."""
+        T_cam_ram, corners_px[, station]}). The encoder (``encoders``: MJPG at ``processing.jpeg_quality``, or H.264) comes
+        after."""
         cfg = self.cfg
         rng = np.random.default_rng([self._frame_seed.entropy, k])
         T = self.trajectory.T_cam_ram[k]
@@ -206,10 +211,15 @@ class Simulator:
 
     def frame(self, k: int) -> tuple[np.ndarray, dict]:
         """(the grey image (H,W) uint8 a reader of the video gets for frame k, after the camera's compression;
-        truth as in ``camera_image``)."""
+        truth as in ``camera_image``). Through H.264, which predicts each frame from the ones before it, no frame
+        has a compression of its own: the frame as processed, uncompressed."""
         from mapper.sim.camera_processing import jpeg_roundtrip
 
         img, truth = self.camera_image(k)
+        if self.processing.h264_crf is not None:
+            import cv2
+
+            return (img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)), truth
         return jpeg_roundtrip(img, self.processing.jpeg_quality), truth
 
     def row_poses(self, k: int) -> np.ndarray:

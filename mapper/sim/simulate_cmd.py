@@ -1,4 +1,5 @@
-"""``ram simulate``: write an MJPG video of the (as-built) target, its camera file and the exact truth."""
+"""``ram simulate``: write a video of the (as-built) target (MJPEG, or H.264: ``encoders``), its camera file and
+the exact truth."""
 
 from __future__ import annotations
 
@@ -13,10 +14,10 @@ from typing import Iterator
 import numpy as np
 
 from ramdesign.atomic import check_output_dir, final_path, staged_dir
-from ramdesign.errors import UserError
 from ramdesign.provenance import provenance
 
 from mapper.camera import Camera, thesis_webcam
+from mapper.sim.encoders import video_name
 from mapper.sim.simulate import SimConfig, Simulator
 from mapper.sim.target import TargetModel
 
@@ -41,26 +42,26 @@ def rendered_in_order(sim: Simulator, workers: int | None = None) -> Iterator[tu
 
 
 def write_video(path: Path, sim: Simulator, *, quiet: bool = False) -> list[dict]:
-    """Render every frame into an MJPG AVI at ``path``; return the per-frame truth."""
+    """Render every frame into a video at ``path`` (the camera's encoder: MJPEG, or H.264 with
+    ``processing.h264_crf``); return the per-frame truth."""
     import cv2
     from ramdesign.progress import bar
 
+    from mapper.sim.encoders import VideoEncoder
+
     cam = sim.camera
-    writer = cv2.VideoWriter(str(path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"), sim.cfg.fps,
-                             (cam.width, cam.height), isColor=True)
-    if not writer.isOpened():
-        raise UserError(f"cannot open a video writer for {path}")
-    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, float(sim.processing.jpeg_quality))
+    writer = VideoEncoder(path, (cam.width, cam.height), sim.cfg.fps, jpeg_quality=sim.processing.jpeg_quality,
+                          h264_crf=sim.processing.h264_crf)
     frames = []
     progress = bar(total=len(sim), desc="rendering", enabled=not quiet)
     try:
         for img, truth in rendered_in_order(sim):
-            writer.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))   # MJPEG wants 3 channels
+            writer.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))   # both want 3 channels
             frames.append(truth)
             progress.update(1)
     finally:
         progress.close()
-        writer.release()
+        writer.close()
     return frames
 
 
@@ -104,8 +105,9 @@ def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Pa
     check_output_dir(Path(out), force=force)
     built = as_built(model, cfg)
     sim = Simulator(built, camera, cfg)       # raises UserError for a camera inside the body
+    video = video_name(sim.processing.h264_crf)
     with staged_dir(Path(out)) as tmp:
-        frames = write_video(tmp / "video.avi", sim, quiet=quiet)
+        frames = write_video(tmp / video, sim, quiet=quiet)
         camera.save(tmp / "camera.yml")
         built.true_map().save(tmp / "truth_map.yml")
         truth = {"provenance": provenance(), "units": "m",
@@ -114,9 +116,9 @@ def run_simulate(design: Path, camera_path: Path | None, cfg: SimConfig, out: Pa
                  "camera_processing": sim.processing.describe(),
                  "frames": frames}
         (tmp / "truth.json").write_text(json.dumps(truth) + "\n")
-        cv2.imwrite(str(tmp / "preview.png"), contact_sheet(tmp / "video.avi"))
+        cv2.imwrite(str(tmp / "preview.png"), contact_sheet(tmp / video))
     if not quiet:
         seen = np.mean([len(f["corners_px"]) for f in frames])
-        print(f"wrote {final_path(out)}/: video.avi ({len(frames)} frames, {seen:.1f} markers visible per frame, camera "
+        print(f"wrote {final_path(out)}/: {video} ({len(frames)} frames, {seen:.1f} markers visible per frame, camera "
               f"{sim.processing.describe()}), camera.yml, truth.json, truth_map.yml, preview.png", file=sys.stderr)
     return truth
