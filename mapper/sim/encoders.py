@@ -4,11 +4,11 @@ H.264 in an MP4 (what phones, action cameras and many webcams record).
 Why H.264 too: it is not a per-frame JPEG. Its frames are predicted from the frames before them, moved by
 motion vectors of a quarter pixel and corrected by a coarsely quantised residual, and an in-loop filter
 smooths the edges of its 4 x 4 and 8 x 8 blocks, so its errors are correlated along an edge, across a
-marker and from frame to frame, where a JPEG's are fresh in every frame. Measured on the 450-frame webcam
-orbit re-encoded at libx264's default CRF 23 (5.6 Mbit/s at 720p; a scratch script, then
-bench/bench_codec.py): the refined corners 0.031 -> 0.078 px RMS and their 2-sigma coverage 98 -> 53 %, the
-map 0.0038 -> 0.025 mm with 12 % of its corners within their reported 2 sigma; OpenCV's pipeline about
-the same as through MJPEG. PyAV carries libx264 in its wheels (OpenCV's own FFmpeg has no H.264 encoder).
+marker and from frame to frame, where a JPEG's are fresh in every frame. Measured on the webcam profile's
+450-frame orbit and stations (bench/bench_codec.py, docs/benchmarks.md): at CRF 18 / 23 / 28 (8.1 / 2.3 / 1.1
+Mbit/s at 720p) the refined corners 0.057 / 0.100 / 0.156 px RMS (0.031 through MJPEG) and within their
+reported 2 sigma 73 / 52 / 37 %, while the maps (0.0051 / 0.0100 / 0.0130 mm) and their covariance (100 %)
+hold. PyAV carries libx264 in its wheels (OpenCV's own FFmpeg has no H.264 encoder).
 """
 
 from __future__ import annotations
