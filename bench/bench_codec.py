@@ -1,6 +1,6 @@
-"""Through an inter-frame codec: the whole chain on videos written as H.264 (``ram simulate --h264-crf``) instead of
-MJPEG, the same scenes, camera and target as the other benchmarks' (the 450-frame orbit and the five stations),
-at several constant rate factors. Phones, action cameras and many webcams record H.264, whose errors are
+"""Through an inter-frame codec: the whole chain on videos written as H.264 (``ram simulate --h264-crf``)
+instead of MJPEG, the same scenes, camera and target as the other benchmarks' (the 450-frame orbit and the
+five stations), at several constant rate factors. Phones, action cameras and many webcams record H.264, whose errors are
 correlated along an edge, across a marker and from frame to frame (``mapper/sim/encoders.py``), where every
 other benchmark's video is per-frame JPEG.
 
@@ -36,7 +36,8 @@ def scenes(run: str, crf: int | None) -> tuple[Path, Path]:
 
 
 def tracking(sta: Path, map_yml: Path) -> dict:
-    """The stations ``sta`` tracked: ours with ``map_yml`` and with the true map, OpenCV APRILTAG with the true map."""
+    """The stations ``sta`` tracked: ours with ``map_yml`` and with the true map, OpenCV APRILTAG with the
+    true map."""
     from bench_estimate import frames_of, ours, score
     from estimator.baseline import opencv_track
     from mapper.camera import Camera
@@ -62,7 +63,8 @@ def one(run: str, crf: int | None) -> dict:
 
     orb, sta = scenes(run, crf)
     out = OUT / f"map_codec_{slug(run)}_{'mjpeg' if crf is None else f'h264crf{crf}'}.yml"
-    bits = video(orb).stat().st_size * 8 / len(json.loads((orb / "truth.json").read_text())["frames"]) * 30 / 1e6
+    frames = len(json.loads((orb / "truth.json").read_text())["frames"])
+    bits = video(orb).stat().st_size * 8 / frames * 30 / 1e6
     res = {"video": video(orb).name, "mbit_per_s_at_30_fps": bits, "corners": corners(orb),
            "map": mapping(orb, design(), out)}
     res["tracking"] = tracking(sta, out)

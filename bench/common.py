@@ -77,7 +77,8 @@ def simulate(name: str, design_yml: Path, args: list[str]) -> Path:
 
 
 def video(sim: Path) -> Path:
-    """The video of a simulated scene: ``video.mp4`` when ``ram simulate --h264-crf`` made it, else ``video.avi``."""
+    """The video of a simulated scene: ``video.mp4`` when ``ram simulate --h264-crf`` made it, else
+    ``video.avi``."""
     return sim / "video.mp4" if (sim / "video.mp4").exists() else sim / "video.avi"
 
 

@@ -146,8 +146,8 @@ def register(sub) -> None:
                         "compression (default webcam; linear: the bare linear sensor; random: drawn from --seed)")
     p.add_argument("--jpeg-quality", type=int, help="MJPEG quality (default: the profile's)")
     p.add_argument("--h264-crf", type=int,
-                   help="write H.264 (video.mp4, libx264) at this constant rate factor instead of MJPEG, as phones and "
-                        "many webcams record: 18 near-lossless, 23 x264's default, 28 a low bitrate")
+                   help="write H.264 (video.mp4, libx264) at this constant rate factor instead of MJPEG, as "
+                        "phones and many webcams record: 18 near-lossless, 23 x264's default, 28 a low bitrate")
     p.add_argument("--rolling-shutter-ms", type=float,
                    help="row readout time top to bottom, ms (default: the profile's, 0: a global shutter)")
     p.add_argument("--out", type=Path, required=True, help="folder to write")
@@ -211,6 +211,7 @@ def run(args) -> int:
                     n_stations=args.stations, noise_sigma_dn=args.noise_sigma_dn, blur_px=tuple(args.blur_px),
                     blur_subpixels=args.blur_subpixels,
                     exposure_fraction=args.exposure_fraction, occluder_prob=args.occluder_prob, camera_profile=args.camera_profile,
-                    jpeg_quality=args.jpeg_quality, h264_crf=args.h264_crf, rolling_shutter_ms=args.rolling_shutter_ms)
+                    jpeg_quality=args.jpeg_quality, h264_crf=args.h264_crf,
+                    rolling_shutter_ms=args.rolling_shutter_ms)
     run_simulate(args.design, args.camera, cfg, args.out, force=args.force, quiet=args.quiet)
     return 0

@@ -10,9 +10,9 @@ Order (as in a camera's image signal processor): linear irradiance (DN of 255 at
 mosaic (RGGB; each site sees its channel's sensitivity) -> read and shot noise, raw quantised to
 ``raw_bits`` -> white balance gains (with a small error: real gains are estimated) -> demosaic (OpenCV's
 bilinear, edge-aware or VNG) -> tone curve per channel -> unsharp mask on the luma -> 8-bit BGR. The
-compression (MJPG/JPEG at ``jpeg_quality``, or H.264 at ``h264_crf``: ``encoders``) happens where the frame is
-written; ``jpeg_roundtrip`` gives the JPEG in memory. Rolling shutter is a property of the exposure and lives in the simulator
-(``rolling_shutter_ms``).
+compression (MJPG/JPEG at ``jpeg_quality``, or H.264 at ``h264_crf``: ``encoders``) happens where the frame
+is written; ``jpeg_roundtrip`` gives the JPEG in memory. Rolling shutter is a property of the exposure and
+lives in the simulator (``rolling_shutter_ms``).
 
 Named profiles (``PROFILES``): ``linear`` (the renderer's linear grey sensor, no processing: the old default),
 ``webcam`` (gamma 2.2 with a black pedestal, bilinear demosaic, moderate sharpening, MJPG quality 80),

@@ -41,7 +41,8 @@ def jfif_i420(bgr: np.ndarray) -> np.ndarray:
 
 class VideoEncoder:
     """Frames (H,W,3) BGR uint8 into ``path``: MJPEG at ``jpeg_quality``, or H.264 (libx264, yuv420p) at
-    constant rate factor ``h264_crf`` when given (full range, ``jfif_i420``). ``write`` a frame at a time, then ``close``."""
+    constant rate factor ``h264_crf`` when given (full range, ``jfif_i420``). ``write`` a frame at a time, then
+    ``close``."""
 
     def __init__(self, path: Path, size: tuple[int, int], fps: float, *, jpeg_quality: int,
                  h264_crf: int | None = None):
@@ -50,6 +51,9 @@ class VideoEncoder:
         if self.h264:
             import av
 
+            if w % 2 or h % 2:
+                raise UserError(f"H.264 (--h264-crf) needs an even image size, the camera's is {w}x{h}: "
+                                "give a camera of even width and height, or leave --h264-crf out (MJPEG)")
             self._out = av.open(str(path), "w")
             self._stream = self._out.add_stream("libx264", rate=int(round(fps)))
             self._stream.width, self._stream.height, self._stream.pix_fmt = w, h, "yuv420p"

@@ -75,7 +75,8 @@ class SimConfig:
         if self.jpeg_quality is not None and not (0 < self.jpeg_quality <= 100):
             raise UserError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
         if self.h264_crf is not None and not (0 <= self.h264_crf <= 51):
-            raise UserError(f"--h264-crf must be 0..51 (x264's scale: 18 near-lossless, 23 its default, 28 a low bitrate), got {self.h264_crf}")
+            raise UserError(f"--h264-crf must be 0..51 (x264's scale: 18 near-lossless, 23 its default, 28 a low "
+                            f"bitrate), got {self.h264_crf}")
         if self.camera_profile not in PROFILE_NAMES:
             raise UserError(f"--camera-profile must be one of {', '.join(PROFILE_NAMES)}, got {self.camera_profile!r}")
         if self.rolling_shutter_ms is not None and not (0 <= self.rolling_shutter_ms < 1000.0 / self.fps):
@@ -129,8 +130,8 @@ class Simulator:
         if cfg.jpeg_quality is not None or cfg.h264_crf is not None:
             from dataclasses import replace
 
-            self.processing = replace(self.processing, jpeg_quality=int(cfg.jpeg_quality or self.processing.jpeg_quality),
-                                      h264_crf=cfg.h264_crf)
+            quality = self.processing.jpeg_quality if cfg.jpeg_quality is None else int(cfg.jpeg_quality)
+            self.processing = replace(self.processing, jpeg_quality=quality, h264_crf=cfg.h264_crf)
         self._wb_gains = self.processing.draw_wb_gains(cam_rng)
         self.trajectory = make_trajectory(cfg, model, np.random.default_rng(seeds[0]))
         check_trajectory(self.trajectory, model)
@@ -154,8 +155,8 @@ class Simulator:
 
     def camera_image(self, k: int) -> tuple[np.ndarray, dict]:
         """(what the camera hands its encoder for frame k: (H,W) uint8 grey or (H,W,3) BGR, truth {frame,
-        T_cam_ram, corners_px[, station]}). The encoder (``encoders``: MJPG at ``processing.jpeg_quality``, or H.264) comes
-        after."""
+        T_cam_ram, corners_px[, station]}). The encoder (``encoders``: MJPG at ``processing.jpeg_quality``, or
+        H.264) comes after."""
         cfg = self.cfg
         rng = np.random.default_rng([self._frame_seed.entropy, k])
         T = self.trajectory.T_cam_ram[k]
