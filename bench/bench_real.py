@@ -190,7 +190,8 @@ def map_study(name: str, spec: dict) -> dict:
     truth = dict(board.markers())
     out = {}
     for method, kw in MAP_METHODS.items():
-        refiner = EdgeRefiner.for_camera(cam, board.dict_info, max_pixels_per_edge=MAPPING_PIXELS_PER_EDGE)  # ram map's
+        refiner = (EdgeRefiner.for_camera(cam, board.dict_info, max_pixels_per_edge=MAPPING_PIXELS_PER_EDGE)
+                   if kw["refine"] else None)                    # ram map's; the OpenCV rows have none
         if method == "ours, no unsharp mask":
             refiner.sharpening = Sharpening(0.0, 0.0, 0.0, 0, 0)
         dets = detect_all(_Frames(frames, src.size), cam, board.dict_info, progress=False, valid_ids=set(truth),

@@ -63,12 +63,12 @@ def _score(processing: CameraProcessing, *, tone_invariant: bool = True, frames:
             n += 1
             if r.ok[i] and r.module_px[i] >= min_module_px:
                 n_ok += 1
-                errors.append(r.corners[i] - true)
+                err = r.corners[i] - true
+                errors.append(err)
                 ratios.append(_perimeter(r.corners[i]) / _perimeter(true) - 1)
                 sigmas.append(r.sigma_px[i])
                 if d2 is not None:
-                    e = r.corners[i] - true
-                    d2.extend(np.einsum("ki,kij,kj->k", e, np.linalg.inv(r.covariance[i]), e))
+                    d2.extend(np.einsum("ki,kij,kj->k", err, np.linalg.inv(r.covariance[i]), err))
     e = np.linalg.norm(np.concatenate(errors), axis=1)
     return float(np.sqrt(np.mean(e ** 2))), float(np.mean(ratios) * 1e6), n_ok / n, float(np.mean(sigmas))
 

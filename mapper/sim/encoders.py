@@ -46,7 +46,7 @@ class VideoEncoder:
 
     def __init__(self, path: Path, size: tuple[int, int], fps: float, *, jpeg_quality: int,
                  h264_crf: int | None = None):
-        self.path, self.h264 = Path(path), h264_crf is not None
+        self.h264 = h264_crf is not None
         w, h = size
         if self.h264:
             import av
