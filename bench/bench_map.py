@@ -9,7 +9,13 @@ error (ppm), coverage of the reported 2-sigma (3D Mahalanobis, 95.45 % level), t
 the webcam profile, and how the mapping time grows with the number of frames. Videos are cached in
 outputs/bench/.
 
+``--against DIR`` times another checkout of this project instead (a ``git worktree`` of an earlier commit: the
+one an issue's figures were measured on, say) against this one, the two ``ram map`` commands alternating on
+each camera's orbit for ``--rounds`` rounds, with both maps scored against the truth: a peer that cannot be run
+here (MarkerMapper) is compared through a ratio the issue measured against that code, in the same run as ours.
+
     python bench/bench_map.py [--cameras linear,webcam] [--quick] [--json out.json]
+    python bench/bench_map.py --cameras webcam,linear --against /tmp/old [--rounds 8]
 """
 
 from __future__ import annotations
@@ -55,6 +61,16 @@ def score(mm, truth: dict[int, np.ndarray], cov: dict | None = None) -> dict:
     return out
 
 
+def timed_map(sim: Path, out: Path, *, marker_mm: str = "88", extra: tuple[str, ...] = (),
+              cwd: Path | None = None) -> float:
+    """Seconds of one whole ``ram map`` command on ``sim``'s video, run from ``cwd`` (another checkout's
+    code, ``against``), writing ``out``."""
+    t = time.perf_counter()
+    subprocess.run([*RAM, "map", str(video(sim)), "--camera", str(sim / "camera.yml"), "--marker-mm", marker_mm,
+                    *extra, "--out", str(out), "--force", "--quiet"], check=True, cwd=cwd)
+    return time.perf_counter() - t
+
+
 def measure(sim: Path, design_yml: Path, out: Path) -> dict:
     """Ours (the command) and the baselines (in-process) on one simulated video."""
     from mapper.camera import Camera
@@ -67,11 +83,7 @@ def measure(sim: Path, design_yml: Path, out: Path) -> dict:
     truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
     dmap = MarkerMap.load(design_yml)
     marker_mm = dmap.marker_side_m(dmap.ids[0]) * 1000
-    t = time.perf_counter()
-    subprocess.run([*RAM, "map", str(video(sim)), "--camera", str(sim / "camera.yml"), "--marker-mm",
-                    f"{marker_mm:.6f}", "--dictionary", dmap.dictionary, "--out", str(out), "--force", "--quiet"],
-                   check=True)
-    ours_s = time.perf_counter() - t
+    ours_s = timed_map(sim, out, marker_mm=f"{marker_mm:.6f}", extra=("--dictionary", dmap.dictionary))
     side = json.loads(out.with_suffix(".json").read_text())
     res = {"ours": score(MarkerMap.load(out), truth, side["markers"]) | {
         "time_s": ours_s, "frames_used": side["frames_used"], "intrinsics_refined": side["intrinsics"]["refined"]}}
@@ -87,16 +99,41 @@ def measure(sim: Path, design_yml: Path, out: Path) -> dict:
     return res
 
 
+def against(other: Path, runs: list[str], rounds: int) -> dict:
+    """This checkout's ``ram map`` and ``other``'s, alternating, on each camera's 450-frame orbit: each run's
+    wall time, the median of the paired ratios (ours over other's) and both maps' scores. ``other`` runs from
+    its own folder (``python -m`` puts it first on the path, ahead of this project's editable install)."""
+    from ramdesign.markermap import MarkerMap
+
+    here = Path(__file__).resolve().parents[1]
+    out: dict = {"other": str(other)}
+    for cwd in (here, other):        # untimed: a checkout's first run may compile its kernels
+        timed_map(orbit(runs[0]), OUT / "map_against_warm-up.yml", cwd=cwd)
+    for run in runs:
+        sim = orbit(run)
+        truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
+        times: dict[str, list[float]] = {"ours": [], "other": []}
+        maps = {}
+        for r in range(rounds):
+            for who, cwd in (("ours", here), ("other", other)):
+                maps[who] = OUT / f"map_against_{who}.yml"
+                times[who].append(timed_map(sim, maps[who], cwd=cwd))
+            print(f"   {run} round {r + 1}: ours {times['ours'][-1]:.2f} s, other {times['other'][-1]:.2f} s",
+                  file=sys.stderr, flush=True)
+        ratios = np.array(times["ours"]) / np.array(times["other"])
+        out[run] = {"time_s": times, "ratio_median": float(np.median(ratios)),
+                    "ratio_range": [float(ratios.min()), float(ratios.max())],
+                    **{f"{who}_map": score(MarkerMap.load(m), truth) for who, m in maps.items()}}
+    return out
+
+
 def scaling(frames_list: list[int]) -> dict:
     dyml = design()
     out = {}
     for n in frames_list:
         sim = simulate(f"orbit{n}_scaling", dyml, ["--trajectory", "orbit", "--frames", str(n), "--seed", "11"])
         m = OUT / f"map_scaling_{n}.yml"
-        t = time.perf_counter()
-        subprocess.run([*RAM, "map", str(video(sim)), "--camera", str(sim / "camera.yml"), "--marker-mm",
-                        "88", "--out", str(m), "--force", "--quiet"], check=True)
-        dt = time.perf_counter() - t
+        dt = timed_map(sim, m)
         side = json.loads(m.with_suffix(".json").read_text())
         out[n] = {"time_s": dt, "ms_per_frame": dt / n * 1000, "bundle_s": side["timings_s"]["bundle_s"]}
     return out
@@ -109,10 +146,21 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cameras", help="camera runs to measure (default: all of common.CAMERA_RUNS)")
     ap.add_argument("--quick", action="store_true", help="no other scenes; scaling 100/450")
+    ap.add_argument("--against", type=Path, metavar="DIR",
+                    help="time another checkout's ram map against this one's instead (module docstring)")
+    ap.add_argument("--rounds", type=int, default=8, help="alternating rounds a camera with --against")
     ap.add_argument("--json")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     res: dict = {"machine": f"{platform.machine()} {os.cpu_count()} cores", "cameras": {}}
+    if args.against is not None:
+        if not (args.against / "estimator" / "main.py").is_file():
+            sys.exit(f"--against {args.against}: not a checkout of this project (no estimator/main.py)")
+        res["against"] = against(args.against.resolve(), runs_arg(args.cameras), args.rounds)
+        print(json.dumps(res, indent=2))
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=2))
+        return
     for run in runs_arg(args.cameras):
         print(f"== map, camera {run}", file=sys.stderr, flush=True)
         res["cameras"][run] = measure(orbit(run), design(), mapped(run))

@@ -1,9 +1,10 @@
 """Memory benchmark: peak resident memory of ``ram map`` and ``ram estimate`` on 450, 2000 and 10000 frames.
 
 Long videos are the 450-frame webcam orbit played over and over (re-encoded as MJPG, as a webcam records), so
-only the length changes. Peak RSS is the command's whole process tree, threads and all, sampled from /proc.
-What may grow with length: the per-frame detections (a few hundred bytes a marker) and the poses the bundle
-adjustment solves for; frames themselves are decoded ahead into a bounded queue (48 MiB) and dropped.
+only the length changes. Peak RSS is the command's whole process tree, threads and all, sampled from /proc,
+with its private part beside it (``peak_memory_mib`` says why). What may grow with length: the per-frame
+detections (a few hundred bytes a marker) and the poses the bundle adjustment solves for; frames themselves
+are decoded ahead into a bounded queue (24 MiB) and dropped.
 
     python bench/bench_memory.py [--lengths 450,2000,10000] [--json out.json]
 """
@@ -48,10 +49,14 @@ def long_video(n: int) -> Path:
     return path
 
 
-def tree_rss_kib(root: int) -> int:
-    """Resident memory (KiB) of ``root`` and all its descendants, from /proc."""
+FIELDS = ("VmRSS", "RssAnon", "RssFile", "RssShmem")     # what /proc/<pid>/status says a process holds
+
+
+def tree_memory_kib(root: int) -> dict[str, int]:
+    """Resident memory (KiB) of ``root`` and all its descendants, from /proc: each of FIELDS summed over the
+    tree."""
     children: dict[int, list[int]] = {}
-    rss: dict[int, int] = {}
+    mem: dict[int, dict[str, int]] = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
@@ -62,32 +67,40 @@ def tree_rss_kib(root: int) -> int:
             continue
         pid = int(d.name)
         children.setdefault(int(stat[1]), []).append(pid)
-        for line in status.splitlines():
-            if line.startswith("VmRSS:"):
-                rss[pid] = int(line.split()[1])
-    total, todo = 0, [root]
+        mem[pid] = {k: int(v.split()[0]) for k, _, v in (line.partition(":") for line in status.splitlines())
+                    if k in FIELDS}
+    total, todo = dict.fromkeys(FIELDS, 0), [root]
     while todo:
         p = todo.pop()
-        total += rss.get(p, 0)
+        for k, v in mem.get(p, {}).items():
+            total[k] += v
         todo += children.get(p, [])
     return total
 
 
-def peak_rss_mib(argv: list[str]) -> tuple[float, float]:
-    """(peak resident memory of the command's whole process tree, MiB; seconds) of one run to completion.
+def peak_memory_mib(argv: list[str]) -> tuple[float, float, float]:
+    """(peak resident memory of the command's whole process tree, MiB; the peak of its private part, anonymous
+    and shared-memory pages, MiB; seconds) of one run to completion.
+
+    Why both: the resident figure also counts the pages of the libraries' files mapped in, clean and shared
+    with the page cache, and how many of those a run maps depends on the kernel, not on the program: on
+    Linux 6.18 (ext4's large folios) one touch of libllvmlite.so maps a whole folio, a MiB, so importing numba
+    makes 96 MiB of its 175 MiB file resident where 4.x-6.x kernels before large folios mapped 64 KiB a fault
+    (the same code measured 286 MiB there, 381 MiB here). The private part is the memory the run allocates.
 
     Sampled from /proc every 20 ms: the kernel's own ru_maxrss would count this script's memory, which a
     child holds between fork and exec (Linux carries the high-water mark through exec)."""
     t = time.perf_counter()
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    peak = 0
+    peak = private = 0
     while proc.poll() is None:
-        peak = max(peak, tree_rss_kib(proc.pid))
+        m = tree_memory_kib(proc.pid)
+        peak, private = max(peak, m["VmRSS"]), max(private, m["RssAnon"] + m["RssShmem"])
         time.sleep(0.02)
     err = proc.stderr.read().decode(errors="replace")
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed: {err[-500:]}")
-    return peak / 1024, time.perf_counter() - t
+    return peak / 1024, private / 1024, time.perf_counter() - t
 
 
 def main():
@@ -100,15 +113,15 @@ def main():
     for n in [int(x) for x in args.lengths.split(",")]:
         video = long_video(n)
         m = OUT / f"memory_map_{n}.yml"
-        rss_map, t_map = peak_rss_mib([*RAM, "map", str(video), "--camera", str(sim / "camera.yml"),
+        rss_map, priv_map, t_map = peak_memory_mib([*RAM, "map", str(video), "--camera", str(sim / "camera.yml"),
                                        "--marker-mm", "88", "--out", str(m), "--force", "--quiet"])
-        rss_est, t_est = peak_rss_mib([*RAM, "estimate", str(video), "--map", str(sim / "truth_map.yml"),
+        rss_est, priv_est, t_est = peak_memory_mib([*RAM, "estimate", str(video), "--map", str(sim / "truth_map.yml"),
                                        "--camera", str(sim / "camera.yml"), "--out", str(OUT / f"memory_poses_{n}.csv"),
                                        "--force", "--quiet"])
-        res[n] = {"map_peak_rss_mib": rss_map, "map_s": t_map, "estimate_peak_rss_mib": rss_est,
-                  "estimate_s": t_est}
-        print(f"{n:6d} frames: map {rss_map:.0f} MiB ({t_map:.1f} s), estimate {rss_est:.0f} MiB ({t_est:.1f} s)",
-              file=sys.stderr, flush=True)
+        res[n] = {"map_peak_rss_mib": rss_map, "map_peak_private_mib": priv_map, "map_s": t_map,
+                  "estimate_peak_rss_mib": rss_est, "estimate_peak_private_mib": priv_est, "estimate_s": t_est}
+        print(f"{n:6d} frames: map {rss_map:.0f} MiB resident, {priv_map:.0f} MiB private ({t_map:.1f} s), "
+              f"estimate {rss_est:.0f} / {priv_est:.0f} MiB ({t_est:.1f} s)", file=sys.stderr, flush=True)
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
