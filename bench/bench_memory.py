@@ -85,8 +85,9 @@ def peak_memory_mib(argv: list[str]) -> tuple[float, float, float]:
     Why both: the resident figure also counts the pages of the libraries' files mapped in, clean and shared
     with the page cache, and how many of those a run maps depends on the kernel, not on the program: on
     Linux 6.18 (ext4's large folios) one touch of libllvmlite.so maps a whole folio, a MiB, so importing numba
-    makes 96 MiB of its 175 MiB file resident where 4.x-6.x kernels before large folios mapped 64 KiB a fault
-    (the same code measured 286 MiB there, 381 MiB here). The private part is the memory the run allocates.
+    makes 96 MiB of its 175 MiB file resident, where fault-around maps 64 KiB a fault without large folios
+    (the same code: 286 MiB on the project's earlier VM, 381 MiB on the 6.18 one, 178 MiB of it private). The
+    private part is the memory the run allocates.
 
     Sampled from /proc every 20 ms: the kernel's own ru_maxrss would count this script's memory, which a
     child holds between fork and exec (Linux carries the high-water mark through exec)."""
