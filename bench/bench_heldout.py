@@ -22,9 +22,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -33,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_estimate import frames_of, ours  # noqa: E402
 from bench_estimate import score as score_poses  # noqa: E402
 from bench_map import score as score_map  # noqa: E402
-from common import OUT, RAM, design, heldout_orbit, heldout_stations, seeds_arg, video  # noqa: E402
+from bench_map import timed_map  # noqa: E402
+from common import OUT, design, heldout_orbit, heldout_stations, seeds_arg, video  # noqa: E402
 
 # the goals for each non-linear camera (map from a 300-450 frame orbit; stations at 1.2-1.9 m)
 GOALS = {"map_rms_mm": 0.03, "map_scale_ppm": 100.0, "median_mm": 0.3, "worst_barycentre_mm": 0.2,
@@ -51,11 +50,8 @@ def one_seed(seed: int) -> dict:
     truth = {int(k): np.array(v) for k, v in truth_o["markers"].items()}
     dmap = MarkerMap.load(dyml)
     out = OUT / f"map_heldout_{seed}.yml"
-    t = time.perf_counter()
-    subprocess.run([*RAM, "map", str(video(orb)), "--camera", str(orb / "camera.yml"), "--marker-mm",
-                    f"{dmap.marker_side_m(dmap.ids[0]) * 1000:.6f}", "--dictionary", dmap.dictionary, "--out",
-                    str(out), "--force", "--quiet"], check=True)
-    map_s = time.perf_counter() - t
+    map_s = timed_map(orb, out, marker_mm=f"{dmap.marker_side_m(dmap.ids[0]) * 1000:.6f}",
+                      extra=("--dictionary", dmap.dictionary))
     side = json.loads(out.with_suffix(".json").read_text())
     res: dict = {"camera": truth_o["camera_processing"],
                  "map": score_map(MarkerMap.load(out), truth, side["markers"]) | {"time_s": map_s}}

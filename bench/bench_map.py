@@ -61,6 +61,11 @@ def score(mm, truth: dict[int, np.ndarray], cov: dict | None = None) -> dict:
     return out
 
 
+def true_markers(sim: Path) -> dict[int, np.ndarray]:
+    """Each marker's true corners (4,3) m in a simulated scene, from its truth.json."""
+    return {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
+
+
 def timed_map(sim: Path, out: Path, *, marker_mm: str = "88", extra: tuple[str, ...] = (),
               cwd: Path | None = None) -> float:
     """Seconds of one whole ``ram map`` command on ``sim``'s video, run from ``cwd`` (another checkout's
@@ -80,7 +85,7 @@ def measure(sim: Path, design_yml: Path, out: Path) -> dict:
     from ramdesign.dictionaries import resolve_dictionary
     from ramdesign.markermap import MarkerMap
 
-    truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
+    truth = true_markers(sim)
     dmap = MarkerMap.load(design_yml)
     marker_mm = dmap.marker_side_m(dmap.ids[0]) * 1000
     ours_s = timed_map(sim, out, marker_mm=f"{marker_mm:.6f}", extra=("--dictionary", dmap.dictionary))
@@ -111,7 +116,7 @@ def against(other: Path, runs: list[str], rounds: int) -> dict:
         timed_map(orbit(runs[0]), OUT / "map_against_warm-up.yml", cwd=cwd)
     for run in runs:
         sim = orbit(run)
-        truth = {int(k): np.array(v) for k, v in json.loads((sim / "truth.json").read_text())["markers"].items()}
+        truth = true_markers(sim)
         times: dict[str, list[float]] = {"ours": [], "other": []}
         maps = {}
         for r in range(rounds):

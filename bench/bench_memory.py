@@ -49,7 +49,7 @@ def long_video(n: int) -> Path:
     return path
 
 
-FIELDS = ("VmRSS", "RssAnon", "RssFile", "RssShmem")     # what /proc/<pid>/status says a process holds
+FIELDS = ("VmRSS", "RssAnon", "RssShmem")     # from /proc/<pid>/status: resident, and its private parts
 
 
 def tree_memory_kib(root: int) -> dict[str, int]:
@@ -83,11 +83,11 @@ def peak_memory_mib(argv: list[str]) -> tuple[float, float, float]:
     and shared-memory pages, MiB; seconds) of one run to completion.
 
     Why both: the resident figure also counts the pages of the libraries' files mapped in, clean and shared
-    with the page cache, and how many of those a run maps depends on the kernel, not on the program: on
-    Linux 6.18 (ext4's large folios) one touch of libllvmlite.so maps a whole folio, a MiB, so importing numba
-    makes 96 MiB of its 175 MiB file resident, where fault-around maps 64 KiB a fault without large folios
-    (the same code: 286 MiB on the project's earlier VM, 381 MiB on the 6.18 one, 178 MiB of it private). The
-    private part is the memory the run allocates.
+    with the page cache, and how many of those a run maps depends on the kernel and the page cache's state,
+    not on the program: on Linux 6.18 (ext4's large folios, a whole folio mapped on a fault) the same ram map
+    peaked at 377-381 MiB resident and, an hour later, at 284-292 MiB, its private part 170-178 MiB in both
+    (importing numba left 121, then 54 MiB of files resident). The private part is the memory the run
+    allocates.
 
     Sampled from /proc every 20 ms: the kernel's own ru_maxrss would count this script's memory, which a
     child holds between fork and exec (Linux carries the high-water mark through exec)."""
